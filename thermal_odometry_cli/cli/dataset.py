@@ -1,0 +1,132 @@
+"""``todo info``, ``todo validate``, ``todo repair``: look at, check and fix a dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from thermal_odometry_cli.cli.common import (
+    data_option,
+    echo_json,
+    is_quiet,
+    json_option,
+    quiet_option,
+)
+
+
+@click.command()
+@data_option
+@json_option
+def info(data: Path, as_json: bool) -> None:
+    """Summarise a dataset per environment, like the paper's Table 1.
+
+    For each environment: acquisitions, frames, minutes of frames, the
+    constant speeds covered (deg/s, with how many), and dropped frames. All
+    numbers are computed from the frames on disk.
+
+    \b
+    Examples:
+      todo info
+      todo info --data ./paper-sim --json
+    """
+    from thermal_odometry_cli.dataset.info import format_table, summarize
+
+    summary = summarize(data)
+    if as_json:
+        echo_json(summary.to_dict())
+    else:
+        click.echo(format_table(summary))
+
+
+@click.command()
+@data_option
+@json_option
+@click.option(
+    "--strict", is_flag=True, help="Treat warnings (leftover files, frame drops) as errors."
+)
+@quiet_option
+@click.pass_context
+def validate(ctx: click.Context, data: Path, as_json: bool, strict: bool, quiet: bool) -> None:
+    """Check a dataset: exit 0 when clean, 1 when anything is wrong.
+
+    Checks the manifest, every shard (present, sha256, readable, schema, frame
+    counts), frame indices and timestamps (order, frame rate, drops), pixels
+    (range -40..300 degC, dead frames), labels (NaN, speed range, segments
+    that disagree on speed), acquisition ids and environments. Each problem is
+    listed with where it is.
+
+    \b
+    Examples:
+      todo validate
+      todo validate --data ./data --strict
+      todo validate --json | jq .problems
+    """
+    from thermal_odometry_cli.dataset.validate import validate_dataset
+
+    report = validate_dataset(data, show_progress=not is_quiet(ctx, quiet))
+    ok = report.ok(strict)
+    if as_json:
+        echo_json(report.to_dict(strict))
+    else:
+        for p in report.problems:
+            click.echo(str(p))
+        e, w = len(report.errors), len(report.warnings)
+        what = f"{report.acquisitions} acquisitions, {report.frames} frames"
+        if ok and not report.problems:
+            click.echo(f"ok: {data} is valid ({what})")
+        elif ok:
+            click.echo(f"ok: {data} is valid ({what}), with {w} warning(s)")
+        else:
+            click.echo(f"invalid: {e} error(s), {w} warning(s) in {data} ({what})", err=True)
+    ctx.exit(0 if ok else 1)
+
+
+@click.command()
+@data_option
+@json_option
+@quiet_option
+@click.pass_context
+def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
+    """Finish a dataset left by a crash: keep every verified frame, rebuild the manifest.
+
+    Partial files are trimmed back to the last complete, verified durable unit;
+    parts are compacted into shards; the manifest is rebuilt from the shards
+    (each carries its acquisition's header). Like `mcap recover`, the exit
+    status says what happened: 0 nothing lost, 3 frames were lost (it says how
+    many), 1 it cannot repair.
+
+    \b
+    Examples:
+      todo repair
+      todo repair --data ./data && todo validate --data ./data
+    """
+    from thermal_odometry_cli.dataset.repair import repair_dataset
+
+    report = repair_dataset(data)
+    if as_json:
+        echo_json(
+            {
+                "data": str(data),
+                "lost_frames": report.lost_frames,
+                "lost_files_of_unknown_size": report.lost_unknown,
+                "acquisitions": report.acquisitions,
+                "frames": report.frames,
+                "actions": report.actions,
+            }
+        )
+    else:
+        if not is_quiet(ctx, quiet):
+            for line in report.actions:
+                click.echo(line)
+        what = f"{report.acquisitions} acquisitions, {report.frames} frames"
+        if report.lost_anything:
+            lost = f"{report.lost_frames} frame(s) lost"
+            if report.lost_unknown:
+                lost += f", and {report.lost_unknown} unreadable file(s) of unknown size"
+            click.echo(f"repaired {data} ({what}): {lost}")
+        elif report.actions:
+            click.echo(f"repaired {data} ({what}): nothing lost")
+        else:
+            click.echo(f"nothing to repair in {data} ({what})")
+    ctx.exit(report.exit_code)

@@ -1,0 +1,124 @@
+"""Durable file operations: atomic writes, directory fsync, hashing, the manifest lock.
+
+A file becomes visible under its final name only when it is complete: it is
+written under a temporary name in the same directory, fsynced, renamed with
+``os.replace`` and the directory is fsynced. A crash at any instant leaves
+either the old file, or the new one, plus perhaps a temporary file that
+``todo repair`` removes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+from thermal_odometry_cli.dataset.schema import (
+    MANIFEST_FILE,
+    MANIFEST_LOCK_FILE,
+    Manifest,
+    temp_name,
+)
+
+try:  # POSIX advisory locks; Windows has none, and there a single writer is assumed.
+    import fcntl
+except ImportError:  # pragma: no cover - exercised on Windows only
+    fcntl = None  # type: ignore[assignment]
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename or unlink inside ``path`` durable."""
+    if os.name == "nt":  # pragma: no cover - directories cannot be opened on Windows
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], None], *, frames: int = 0) -> None:
+    """Write ``path`` so that it appears only complete.
+
+    Args:
+        path: Final path.
+        write: Called with a binary file object to fill.
+        frames: How many frames the file holds, recorded in the temporary name
+            so that a recovery step can count what a partial file lost.
+    """
+    tmp = path.with_name(temp_name(path.name, frames))
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    fsync_dir(path.parent)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Atomically replace ``path`` with ``text`` (UTF-8)."""
+    data = text.encode("utf-8")
+
+    def write(f: BinaryIO) -> None:
+        f.write(data)
+
+    atomic_write(path, write)
+
+
+def remove_durably(paths: list[Path]) -> None:
+    """Unlink files (those already gone are skipped) and fsync their directories."""
+    dirs = set()
+    for p in paths:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+        dirs.add(p.parent)
+    for d in dirs:
+        fsync_dir(d)
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def manifest_lock(root: Path) -> Iterator[None]:
+    """Hold the dataset's manifest lock (so two writers never lose each other's update)."""
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / MANIFEST_LOCK_FILE, "a+b") as f:
+        if fcntl is not None:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def write_manifest(root: Path, manifest: Manifest) -> None:
+    """Atomically replace the dataset's manifest (call it holding :func:`manifest_lock`)."""
+    atomic_write_text(root / MANIFEST_FILE, manifest.to_json())
+
+
+def update_manifest(root: Path, change: Callable[[Manifest], Manifest]) -> Manifest:
+    """Read, change and atomically rewrite the manifest under the lock.
+
+    Returns:
+        The manifest as written.
+    """
+    with manifest_lock(root):
+        new = change(Manifest.read(root))
+        write_manifest(root, new)
+    return new

@@ -1,0 +1,163 @@
+"""``todo info``: a summary of a dataset like the paper's Table 1."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from thermal_odometry_cli.dataset.reader import count_drops, load_frames, speeds_covered
+from thermal_odometry_cli.dataset.schema import ENVIRONMENT_TITLES, Manifest
+
+
+@dataclass
+class EnvironmentSummary:
+    """One row of the summary: every acquisition of one environment."""
+
+    environment: str
+    acquisitions: int
+    frames: int
+    minutes: float
+    speeds_dps: list[float]
+    drops: int
+
+
+@dataclass
+class DatasetSummary:
+    """What ``todo info`` reports."""
+
+    data: str
+    simulated: bool
+    fps: float
+    sensor: str
+    environments: list[EnvironmentSummary] = field(default_factory=list)
+
+    @property
+    def acquisitions(self) -> int:
+        return sum(e.acquisitions for e in self.environments)
+
+    @property
+    def frames(self) -> int:
+        return sum(e.frames for e in self.environments)
+
+    @property
+    def minutes(self) -> float:
+        return sum(e.minutes for e in self.environments)
+
+    @property
+    def drops(self) -> int:
+        return sum(e.drops for e in self.environments)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "data": self.data,
+            "simulated": self.simulated,
+            "fps": self.fps,
+            "sensor": self.sensor,
+            "acquisitions": self.acquisitions,
+            "frames": self.frames,
+            "minutes": round(self.minutes, 2),
+            "drops": self.drops,
+            "environments": [
+                {**asdict(e), "minutes": round(e.minutes, 2)} for e in self.environments
+            ],
+        }
+
+
+def summarize(root: Path) -> DatasetSummary:
+    """Summarise the dataset at ``root`` per environment, computed from its frames.
+
+    Minutes are frames / fps (time covered by frames actually recorded).
+
+    Raises:
+        ManifestError, DatasetError, ShardError: the dataset cannot be read.
+    """
+    root = Path(root)
+    manifest = Manifest.read(root)
+    frames = load_frames(root, pixels="none")
+    s = manifest.sensor
+    summary = DatasetSummary(
+        data=str(root),
+        simulated=manifest.simulated,
+        fps=s.fps,
+        sensor=f"{s.model} on {s.board}, {s.fov_deg[0]:g}x{s.fov_deg[1]:g} deg lens, "
+        f"{s.refresh_hz:g} Hz refresh, {s.fps:g} fps, {s.reading_pattern} readout",
+    )
+    present = [e for e in manifest.environments if e in frames.environments]
+    present += sorted(set(frames.environments) - set(present))
+    for env in present:
+        ids = [
+            a for a, e in zip(frames.acquisition_ids, frames.environments, strict=True) if e == env
+        ]
+        n = drops = 0
+        speeds: set[float] = set()
+        for a in ids:
+            r = frames.rows(a)
+            n += r.stop - r.start
+            drops += count_drops(frames.frame_index[r], frames.timestamp_ns[r], frames.fps)
+            speeds.update(speeds_covered(frames.speed_dps[r], frames.segment_id[r]))
+        summary.environments.append(
+            EnvironmentSummary(
+                environment=env,
+                acquisitions=len(ids),
+                frames=n,
+                minutes=n / s.fps / 60,
+                speeds_dps=sorted(speeds),
+                drops=drops,
+            )
+        )
+    return summary
+
+
+def format_speeds(speeds: list[float]) -> str:
+    """``20..200 (10)`` for an evenly spaced set, else the list; ``-`` when empty."""
+    if not speeds:
+        return "-"
+    if len(speeds) == 1:
+        return f"{speeds[0]:g}"
+    return f"{speeds[0]:g}..{speeds[-1]:g} ({len(speeds)})"
+
+
+def format_table(summary: DatasetSummary) -> str:
+    """The summary as a fixed-width text table."""
+    head = ("environment", "acquisitions", "frames", "minutes", "speeds deg/s", "drops")
+    rows = [
+        (
+            ENVIRONMENT_TITLES.get(e.environment, e.environment),
+            str(e.acquisitions),
+            str(e.frames),
+            f"{e.minutes:.1f}",
+            format_speeds(e.speeds_dps),
+            str(e.drops),
+        )
+        for e in summary.environments
+    ]
+    all_speeds = sorted({v for e in summary.environments for v in e.speeds_dps})
+    rows.append(
+        (
+            "total",
+            str(summary.acquisitions),
+            str(summary.frames),
+            f"{summary.minutes:.1f}",
+            format_speeds(all_speeds),
+            str(summary.drops),
+        )
+    )
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+
+    def line(r: tuple[str, ...]) -> str:
+        cells = [r[0].ljust(widths[0])] + [
+            c.rjust(w) for c, w in zip(r[1:], widths[1:], strict=True)
+        ]
+        return "  ".join(cells).rstrip()
+
+    kind = (
+        "SIMULATED data (not measurements of a real camera)"
+        if summary.simulated
+        else "recorded data"
+    )
+    out = [f"{summary.data}: {kind}", summary.sensor, "", line(head)]
+    out += [line(r) for r in rows[:-1]]
+    out.append("  ".join("-" * w for w in widths))
+    out.append(line(rows[-1]))
+    return "\n".join(out)

@@ -1,0 +1,365 @@
+"""``todo repair``: bring a dataset left by a crash back to a valid state.
+
+Like ``mcap recover``, it keeps the verified prefix of what is on disk and says
+what could not be kept:
+
+- a temporary file of a part (a durable unit being written when the process
+  died) is kept if it is complete and verifies, and removed otherwise, its
+  frames counted as lost (the count is in its name);
+- temporary shards and manifests are removed (their content is still on disk
+  in the parts, or in the previous manifest);
+- a file that does not verify is moved aside to ``NAME.corrupt``;
+- parts already compacted into a shard are removed; the others are compacted;
+- the manifest is rebuilt from the shards (each shard carries its
+  acquisition's and the dataset's header), keeping what the old manifest knew.
+
+Exit statuses, as the CLI maps them: 0 nothing lost, 3 frames lost, 1 cannot repair.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from thermal_odometry_cli.dataset.files import (
+    fsync_dir,
+    manifest_lock,
+    remove_durably,
+    sha256_file,
+    write_manifest,
+)
+from thermal_odometry_cli.dataset.schema import (
+    ACQUISITION_ID_RE,
+    ACQUISITIONS_DIR,
+    CORRUPT_SUFFIX,
+    MANIFEST_FILE,
+    PART_RE,
+    SHARD_RE,
+    TEMP_RE,
+    AcquisitionRecord,
+    Manifest,
+    SensorConfig,
+    ShardRecord,
+    acquisition_dir,
+)
+from thermal_odometry_cli.errors import ManifestError, RepairError, ShardError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RepairReport:
+    """What ``repair`` did.
+
+    Attributes:
+        actions: One line per change made, in order.
+        lost_frames: Frames that were on disk (or listed) and could not be kept.
+        lost_unknown: Files of unknown frame count could not be kept.
+        acquisitions: Acquisitions in the repaired manifest.
+        frames: Frames in the repaired manifest.
+    """
+
+    actions: list[str] = field(default_factory=list)
+    lost_frames: int = 0
+    lost_unknown: int = 0
+    acquisitions: int = 0
+    frames: int = 0
+
+    @property
+    def lost_anything(self) -> bool:
+        return self.lost_frames > 0 or self.lost_unknown > 0
+
+    @property
+    def exit_code(self) -> int:
+        return 3 if self.lost_anything else 0
+
+
+@dataclass
+class _Found:
+    path: Path
+    kind: str  # "part" or "shard"
+    first: int
+    last: int
+    frames: int
+    acquisition: dict[str, Any]
+    dataset: dict[str, Any]
+
+
+def repair_dataset(root: Path) -> RepairReport:
+    """Repair every acquisition of the dataset at ``root`` and rebuild its manifest.
+
+    Raises:
+        RepairError: when it cannot repair (no such directory, no manifest and
+            no readable shard to rebuild it from, conflicting files, a writer
+            still running).
+    """
+    return _repair(Path(root), only=None, locked=frozenset())
+
+
+def recover_acquisition(root: Path, acquisition_id: str) -> RepairReport:
+    """Repair one acquisition whose writer lock the caller holds (used by resume)."""
+    return _repair(Path(root), only={acquisition_id}, locked=frozenset({acquisition_id}))
+
+
+def _repair(root: Path, only: set[str] | None, locked: frozenset[str]) -> RepairReport:
+    if not root.is_dir():
+        raise RepairError(f"cannot repair {root}: no such directory")
+    report = RepairReport()
+    for tmp in root.glob(MANIFEST_FILE + ".*.tmp"):
+        tmp.unlink()
+        report.actions.append(f"removed leftover {tmp.name}")
+
+    manifest: Manifest | None
+    try:
+        manifest = Manifest.read(root)
+    except ManifestError as e:
+        manifest = None
+        path = root / MANIFEST_FILE
+        if path.exists():
+            aside = path.with_name(MANIFEST_FILE + CORRUPT_SUFFIX)
+            os.replace(path, aside)
+            report.actions.append(f"moved unreadable manifest aside to {aside.name} ({e})")
+
+    acq_root = root / ACQUISITIONS_DIR
+    dir_ids = sorted(p.name for p in acq_root.iterdir() if p.is_dir()) if acq_root.is_dir() else []
+    listed = {a.id: a for a in manifest.acquisitions} if manifest else {}
+    ids = [a for a in listed if only is None or a in only]
+    ids += [d for d in dir_ids if d not in listed and (only is None or d in only)]
+
+    found: dict[str, list[_Found]] = {}
+    from contextlib import ExitStack
+
+    with ExitStack() as stack:
+        for acq_id in ids:
+            adir = acquisition_dir(root, acq_id)
+            if acq_id not in locked and adir.is_dir():
+                stack.enter_context(_writer_lock(adir))
+            found[acq_id] = _scan(root, acq_id, listed.get(acq_id), report)
+
+        if manifest is None:
+            manifest = _manifest_from_files(root, found)
+        records: dict[str, AcquisitionRecord | None] = {}
+        superseded: list[Path] = []
+        for acq_id in ids:
+            records[acq_id], dead = _rebuild(
+                root, manifest, acq_id, listed.get(acq_id), found[acq_id], report
+            )
+            superseded += dead
+
+        with manifest_lock(root):
+            # Re-read under the lock: a concurrent writer may have added acquisitions.
+            current = manifest
+            with contextlib.suppress(ManifestError):
+                current = Manifest.read(root)
+            for acq_id, rec in records.items():
+                current = (
+                    current.without_acquisition(acq_id)
+                    if rec is None
+                    else current.with_acquisition(rec)
+                )
+            write_manifest(root, current)
+        remove_durably(superseded)
+        for acq_id in ids:
+            adir = acquisition_dir(root, acq_id)
+            if records[acq_id] is None and adir.is_dir() and not any(adir.iterdir()):
+                adir.rmdir()
+    report.acquisitions = len(current.acquisitions)
+    report.frames = current.total_frames
+    return report
+
+
+@contextlib.contextmanager
+def _writer_lock(adir: Path):  # type: ignore[no-untyped-def]
+    from thermal_odometry_cli.dataset.writer import LOCK_FILE, AcquisitionWriter
+    from thermal_odometry_cli.errors import DatasetError
+
+    try:
+        f = AcquisitionWriter._lock(adir)
+    except DatasetError as e:
+        raise RepairError(f"cannot repair: {e}") from None
+    try:
+        yield
+    finally:
+        f.close()
+        with contextlib.suppress(OSError):
+            (adir / LOCK_FILE).unlink()
+
+
+def _scan(
+    root: Path, acq_id: str, record: AcquisitionRecord | None, report: RepairReport
+) -> list[_Found]:
+    """Sort out one acquisition directory's files; return the verified ones."""
+    from thermal_odometry_cli.dataset.shards import read_verified
+
+    adir = acquisition_dir(root, acq_id)
+    if not adir.is_dir():
+        return []
+    listed_frames = {Path(s.path).name: s.frames for s in record.shards} if record else {}
+    out: list[_Found] = []
+    for p in sorted(adir.iterdir()):
+        rel = p.relative_to(root).as_posix()
+        m = TEMP_RE.match(p.name)
+        if m:
+            final, frames = p.with_name(m.group("name")), int(m.group("frames"))
+            if PART_RE.match(final.name) and not final.exists():
+                try:
+                    read_verified(p)
+                except ShardError:
+                    p.unlink()
+                    report.lost_frames += frames
+                    report.actions.append(f"removed partial {rel}: {frames} frames lost")
+                    continue
+                os.replace(p, final)
+                fsync_dir(adir)
+                report.actions.append(f"kept complete {rel} as {final.name}")
+                p = final
+            else:
+                p.unlink()
+                report.actions.append(f"removed leftover {rel} (its frames are in other files)")
+                continue
+        if not (PART_RE.match(p.name) or SHARD_RE.match(p.name)):
+            continue
+        try:
+            meta, _ = read_verified(p)
+            if meta.acquisition.get("id") != acq_id:
+                raise ShardError(f"{p} belongs to acquisition {meta.acquisition.get('id')!r}")
+        except ShardError as e:
+            aside = p.with_name(p.name + CORRUPT_SUFFIX)
+            os.replace(p, aside)
+            if p.name in listed_frames:
+                report.lost_frames += listed_frames[p.name]
+            else:
+                report.lost_unknown += 1
+            report.actions.append(f"moved {rel} aside to {aside.name}: {e}")
+            continue
+        out.append(
+            _Found(
+                p,
+                meta.kind,
+                meta.first_index,
+                meta.last_index,
+                meta.frames,
+                meta.acquisition,
+                meta.dataset,
+            )
+        )
+    return out
+
+
+def _manifest_from_files(root: Path, found: dict[str, list[_Found]]) -> Manifest:
+    for files in found.values():
+        for f in files:
+            d = dict(f.dataset)
+            try:
+                return Manifest.from_dict(
+                    {
+                        **d,
+                        "sensor": SensorConfig.from_dict(d["sensor"]).to_dict(),
+                        "acquisitions": [],
+                    }
+                )
+            except (ManifestError, KeyError):
+                continue
+    raise RepairError(
+        f"cannot repair {root}: there is no readable manifest and no readable shard to "
+        "rebuild it from"
+    )
+
+
+def _rebuild(
+    root: Path,
+    manifest: Manifest,
+    acq_id: str,
+    record: AcquisitionRecord | None,
+    files: list[_Found],
+    report: RepairReport,
+) -> tuple[AcquisitionRecord | None, list[Path]]:
+    """The acquisition's new record, and the files to delete once it is written."""
+    from thermal_odometry_cli.dataset.writer import WriterConfig, compact, next_shard_seq
+
+    shards = sorted((f for f in files if f.kind == "shard"), key=lambda f: f.first)
+    parts = sorted((f for f in files if f.kind == "part"), key=lambda f: f.first)
+    dead = [p for p in parts if any(s.first <= p.first and p.last <= s.last for s in shards)]
+    live = [p for p in parts if p not in dead]
+    for p in dead:
+        report.actions.append(
+            f"removing {p.path.relative_to(root).as_posix()} (already in a shard)"
+        )
+    ordered = sorted(shards + live, key=lambda f: f.first)
+    for a, b in itertools.pairwise(ordered):
+        if b.first <= a.last:
+            raise RepairError(
+                f"cannot repair {acq_id}: {a.path.name} and {b.path.name} hold overlapping "
+                "frames; move the wrong one out of the dataset and run repair again"
+            )
+    # Frames the manifest listed whose file is gone altogether.
+    if record is not None:
+        on_disk = {f.path.name for f in files}
+        for s in record.shards:
+            name = Path(s.path).name
+            if name not in on_disk and not (root / (s.path + CORRUPT_SUFFIX)).exists():
+                report.lost_frames += s.frames
+                report.actions.append(f"{s.path} is missing: {s.frames} frames lost")
+
+    if not ordered:
+        if record is not None:
+            report.actions.append(f"removed {acq_id} from the manifest: it holds no frames")
+        return None, [p.path for p in dead]
+
+    if record is None:
+        header = dict(files[0].acquisition)
+        if not ACQUISITION_ID_RE.match(acq_id):
+            raise RepairError(f"cannot repair: {acq_id!r} is not an acquisition id")
+        record = AcquisitionRecord(
+            id=acq_id,
+            environment=header.get("environment", acq_id.rsplit("-", 1)[0]),
+            index=int(header.get("index", acq_id.rsplit("-", 1)[-1])),
+            speeds_dps=tuple(header.get("speeds_dps", ())),
+            max_speed_dps=float(header.get("max_speed_dps", 200.0)),
+            started_utc=header.get("started_utc"),
+            source=header.get("source", "recorded"),
+        )
+        report.actions.append(f"added {acq_id} to the manifest from its shards")
+    listed = record
+    record = replace(record, shards=(), frames=0)
+
+    new_shards = compact(
+        root,
+        record,
+        manifest,
+        [p.path for p in live],
+        first_seq=next_shard_seq(acquisition_dir(root, acq_id)),
+        shard_frames=WriterConfig().shard_frames,
+    )
+    if live:
+        report.actions.append(
+            f"compacted {len(live)} part(s) of {acq_id} into {len(new_shards)} shard(s)"
+        )
+    old_sha = {Path(s.path).name: s.sha256 for s in (listed.shards if listed else ())}
+    shard_records = [
+        ShardRecord(
+            path=s.path.relative_to(root).as_posix(),
+            frames=s.frames,
+            first_index=s.first,
+            last_index=s.last,
+            sha256=sha256_file(s.path),
+            bytes=s.path.stat().st_size,
+        )
+        for s in shards
+    ]
+    for r in shard_records:
+        name = Path(r.path).name
+        if name in old_sha and old_sha[name] != r.sha256:
+            report.actions.append(
+                f"re-hashed {r.path}: it verifies, but its sha256 was not the listed one"
+            )
+    all_shards = tuple(sorted(shard_records + new_shards, key=lambda s: s.first_index))
+    rebuilt = replace(
+        record, status="closed", shards=all_shards, frames=sum(s.frames for s in all_shards)
+    )
+    return rebuilt, [p.path for p in dead + live]

@@ -1,0 +1,270 @@
+"""Parquet shards: the Arrow schema of a frame row, and verified reads and writes.
+
+Each shard file is self-describing: besides its rows it carries, in the Parquet
+key-value metadata, the acquisition header and the sensor settings, so the
+manifest can be rebuilt from the shards alone (``todo repair``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from thermal_odometry_cli.dataset.files import atomic_write, sha256_file
+from thermal_odometry_cli.dataset.schema import (
+    COLS,
+    FORMAT_VERSION,
+    NO_SEGMENT,
+    PIXELS,
+    ROWS,
+    UNITS,
+    FrameBatch,
+    ShardRecord,
+)
+from thermal_odometry_cli.errors import ShardError
+
+PIXELS_TYPE = pa.list_(pa.int16(), PIXELS)
+
+FRAME_SCHEMA = pa.schema(
+    [
+        pa.field("acquisition_id", pa.string(), nullable=False),
+        pa.field("environment", pa.string(), nullable=False),
+        pa.field("frame_index", pa.int64(), nullable=False),
+        pa.field(
+            "timestamp_ns", pa.int64(), nullable=False, metadata={"unit": UNITS["timestamp_ns"]}
+        ),
+        pa.field(
+            "sensor_temp", pa.int16(), nullable=False, metadata={"unit": UNITS["sensor_temp"]}
+        ),
+        pa.field(
+            "pixels",
+            PIXELS_TYPE,
+            nullable=False,
+            metadata={"unit": UNITS["pixels"], "shape": f"{ROWS},{COLS}"},
+        ),
+        pa.field("speed_dps", pa.float32(), nullable=False, metadata={"unit": UNITS["speed_dps"]}),
+        pa.field("angle_deg", pa.float32(), nullable=False, metadata={"unit": UNITS["angle_deg"]}),
+        pa.field("segment_id", pa.int32(), nullable=True),
+    ]
+)
+"""One row per frame. ``segment_id`` is null for frames outside constant-speed passes."""
+
+COLUMNS = tuple(FRAME_SCHEMA.names)
+
+META_KIND = b"todo.kind"
+META_VERSION = b"todo.format_version"
+META_ACQUISITION = b"todo.acquisition"
+META_DATASET = b"todo.dataset"
+META_RANGE = b"todo.frames"
+
+WRITE_OPTIONS: dict[str, Any] = {
+    "compression": "zstd",
+    "compression_level": 3,
+    "write_page_checksum": True,
+    "use_dictionary": ["acquisition_id", "environment"],
+    "write_statistics": ["frame_index", "timestamp_ns", "speed_dps", "segment_id"],
+}
+
+
+@dataclass(frozen=True)
+class ShardMeta:
+    """What a shard says about itself in its key-value metadata."""
+
+    kind: str  # "part" or "shard"
+    acquisition: dict[str, Any]
+    dataset: dict[str, Any]
+    frames: int
+    first_index: int
+    last_index: int
+
+
+def batch_to_table(batch: FrameBatch, acquisition_id: str, environment: str) -> pa.Table:
+    """Build the Arrow table of a batch (frame_index must be set)."""
+    assert batch.frame_index is not None
+    n = len(batch)
+    flat = pa.array(np.ascontiguousarray(batch.pixels).reshape(-1), type=pa.int16())
+    seg = batch.segment_id
+    return pa.Table.from_arrays(
+        [
+            pa.array([acquisition_id] * n, type=pa.string()),
+            pa.array([environment] * n, type=pa.string()),
+            pa.array(batch.frame_index, type=pa.int64()),
+            pa.array(batch.timestamp_ns, type=pa.int64()),
+            pa.array(batch.sensor_temp, type=pa.int16()),
+            pa.FixedSizeListArray.from_arrays(flat, PIXELS),
+            pa.array(batch.speed_dps, type=pa.float32()),
+            pa.array(batch.angle_deg, type=pa.float32()),
+            pa.array(seg, type=pa.int32(), mask=seg == NO_SEGMENT),
+        ],
+        schema=FRAME_SCHEMA,
+    )
+
+
+def table_to_batch(table: pa.Table) -> FrameBatch:
+    """The inverse of :func:`batch_to_table` (copies nothing it need not)."""
+    pix = table.column("pixels").combine_chunks()
+    n = table.num_rows
+    values = pix.values.to_numpy(zero_copy_only=False) if n else np.zeros(0, np.int16)
+    seg = table.column("segment_id").fill_null(NO_SEGMENT).to_numpy()
+    return FrameBatch(
+        pixels=values.reshape(n, ROWS, COLS),
+        timestamp_ns=table.column("timestamp_ns").to_numpy(),
+        sensor_temp=table.column("sensor_temp").to_numpy(),
+        speed_dps=table.column("speed_dps").to_numpy(),
+        angle_deg=table.column("angle_deg").to_numpy(),
+        segment_id=seg.astype(np.int32),
+        frame_index=table.column("frame_index").to_numpy(),
+    )
+
+
+def write_shard(
+    path: Path,
+    table: pa.Table,
+    *,
+    kind: str,
+    acquisition: dict[str, Any],
+    dataset: dict[str, Any],
+) -> ShardRecord:
+    """Atomically write a verified-on-read Parquet file and return its manifest record.
+
+    Args:
+        path: Final path of the file.
+        table: Rows in :data:`FRAME_SCHEMA`, frame indices increasing.
+        kind: ``part`` (a durable unit) or ``shard`` (compacted).
+        acquisition: The acquisition header stored in the file.
+        dataset: The dataset header (sensor settings) stored in the file.
+    """
+    idx = table.column("frame_index")
+    first, last = int(idx[0].as_py()), int(idx[-1].as_py())
+    meta = {
+        META_KIND: kind.encode(),
+        META_VERSION: str(FORMAT_VERSION).encode(),
+        META_ACQUISITION: json.dumps(acquisition, sort_keys=True).encode(),
+        META_DATASET: json.dumps(dataset, sort_keys=True).encode(),
+        META_RANGE: json.dumps([table.num_rows, first, last]).encode(),
+    }
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
+    atomic_write(
+        path,
+        lambda f: pq.write_table(table, f, row_group_size=max(table.num_rows, 1), **WRITE_OPTIONS),
+        frames=table.num_rows,
+    )
+    return ShardRecord(
+        path="",  # filled in by the caller, who knows the dataset root
+        frames=table.num_rows,
+        first_index=first,
+        last_index=last,
+        sha256=sha256_file(path),
+        bytes=path.stat().st_size,
+    )
+
+
+def _describe_unreadable(path: Path, error: Exception) -> str:
+    """Say in words why a file is not a readable Parquet file."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(4)
+            f.seek(max(size - 4, 0))
+            tail = f.read(4)
+    except OSError as e:
+        return f"cannot be read: {e.strerror}"
+    if size == 0:
+        return "is empty (0 bytes)"
+    if head != b"PAR1":
+        return "is not a Parquet file (no PAR1 magic at the start)"
+    if tail != b"PAR1":
+        return f"is a truncated Parquet file ({size} bytes, no footer)"
+    return f"is a corrupt Parquet file ({error})"
+
+
+def check_schema(schema: pa.Schema) -> list[str]:
+    """Differences between a file's schema and :data:`FRAME_SCHEMA`, in words."""
+    problems = []
+    for f in FRAME_SCHEMA:
+        i = schema.get_field_index(f.name)
+        if i < 0:
+            problems.append(f"missing column {f.name!r}")
+        elif not schema.field(i).type.equals(f.type):
+            problems.append(f"column {f.name!r} is {schema.field(i).type}, expected {f.type}")
+    extra = sorted(set(schema.names) - set(FRAME_SCHEMA.names))
+    if extra:
+        problems.append(f"unexpected column(s) {', '.join(map(repr, extra))}")
+    return problems
+
+
+def read_meta(path: Path) -> tuple[ShardMeta, pa.Schema]:
+    """Read and check a shard's footer, without reading its rows.
+
+    Raises:
+        ShardError: when the file is unreadable, has the wrong schema or lacks metadata.
+    """
+    try:
+        pf = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError) as e:
+        raise ShardError(f"{path} {_describe_unreadable(path, e)}") from None
+    schema = pf.schema_arrow
+    problems = check_schema(schema)
+    if problems:
+        raise ShardError(f"{path} has the wrong schema: {'; '.join(problems)}")
+    md = schema.metadata or {}
+    try:
+        version = int(md[META_VERSION])
+        frames, first, last = json.loads(md[META_RANGE])
+        meta = ShardMeta(
+            kind=md[META_KIND].decode(),
+            acquisition=json.loads(md[META_ACQUISITION]),
+            dataset=json.loads(md[META_DATASET]),
+            frames=int(frames),
+            first_index=int(first),
+            last_index=int(last),
+        )
+    except (KeyError, ValueError, TypeError) as e:
+        raise ShardError(
+            f"{path} lacks todo's metadata ({e!r}); it was not written by todo"
+        ) from None
+    if version != FORMAT_VERSION:
+        raise ShardError(f"{path} is format version {version}, expected {FORMAT_VERSION}")
+    if pf.metadata.num_rows != meta.frames:
+        raise ShardError(
+            f"{path} holds {pf.metadata.num_rows} rows but its metadata says {meta.frames}"
+        )
+    return meta, schema
+
+
+def read_table(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """Read a shard's rows, verifying page checksums.
+
+    Raises:
+        ShardError: when the file is unreadable or its pages are corrupt.
+    """
+    try:
+        return pq.read_table(
+            path, columns=columns, page_checksum_verification=True, use_threads=False
+        )
+    except (pa.ArrowException, OSError) as e:
+        raise ShardError(f"{path} {_describe_unreadable(path, e)}") from None
+
+
+def read_verified(path: Path) -> tuple[ShardMeta, pa.Table]:
+    """Read a whole shard and check that its rows agree with its own metadata.
+
+    Raises:
+        ShardError: when anything about the file is wrong.
+    """
+    meta, _ = read_meta(path)
+    table = read_table(path)
+    idx = table.column("frame_index").to_numpy()
+    if len(idx) != meta.frames or (
+        len(idx) and (int(idx[0]) != meta.first_index or int(idx[-1]) != meta.last_index)
+    ):
+        raise ShardError(f"{path}: frame indices disagree with the file's metadata")
+    if len(idx) > 1 and not bool(np.all(np.diff(idx) > 0)):
+        raise ShardError(f"{path}: frame indices are not strictly increasing")
+    return meta, table

@@ -1,0 +1,35 @@
+"""The one progress-bar helper: tqdm on stderr, shown only on a TTY and not when quiet."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable, Iterator
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+def progress(
+    iterable: Iterable[T],
+    *,
+    desc: str,
+    total: int | None = None,
+    unit: str = "it",
+    enabled: bool = True,
+) -> Iterator[T]:
+    """Wrap ``iterable`` in a progress bar.
+
+    Args:
+        iterable: What to iterate.
+        desc: Label shown left of the bar.
+        total: Number of items, when ``iterable`` has no ``len``.
+        unit: Name of one item.
+        enabled: False silences the bar (``--quiet``); it is also silent when
+            stderr is not a terminal (pipes, CI, tests).
+    """
+    if not enabled or not sys.stderr.isatty():
+        yield from iterable
+        return
+    from tqdm import tqdm
+
+    yield from tqdm(iterable, desc=desc, total=total, unit=unit, leave=False, file=sys.stderr)
