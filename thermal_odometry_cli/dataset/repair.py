@@ -164,10 +164,12 @@ def _repair(root: Path, only: set[str] | None, locked: frozenset[str]) -> Repair
                 )
             write_manifest(root, current)
         remove_durably(superseded)
-        for acq_id in ids:
-            adir = acquisition_dir(root, acq_id)
-            if records[acq_id] is None and adir.is_dir() and not any(adir.iterdir()):
-                adir.rmdir()
+    # After the writer locks are released (their files removed): drop emptied directories.
+    for acq_id in ids:
+        adir = acquisition_dir(root, acq_id)
+        if records[acq_id] is None and adir.is_dir() and not any(adir.iterdir()):
+            adir.rmdir()
+            report.actions.append(f"removed empty {adir.relative_to(root).as_posix()}")
     report.acquisitions = len(current.acquisitions)
     report.frames = current.total_frames
     return report

@@ -241,9 +241,9 @@ class ShardRecord:
             "first_index and last_index must be integers",
         )
         _require(
-            self.last_index - self.first_index + 1 >= self.frames,
+            self.last_index >= self.first_index,
             where,
-            "frame index range is shorter than the frame count",
+            "last_index is before first_index",
         )
         _require(
             isinstance(self.sha256, str) and re.fullmatch(r"[0-9a-f]{64}", self.sha256) is not None,

@@ -439,7 +439,8 @@ def _check_labels(
         )
     if a.speeds_dps:
         sched = np.array(a.speeds_dps)
-        off = np.abs(np.abs(mid)[:, None] - sched[None, :]).min(axis=1) > tol
+        # Only segments that agree on their speed can be checked against the schedule.
+        off = (np.abs(np.abs(mid)[:, None] - sched[None, :]).min(axis=1) > tol) & (hi - lo <= tol)
         for k in np.flatnonzero(off)[:5]:
             report.add(
                 "error",
