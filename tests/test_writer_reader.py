@@ -105,7 +105,9 @@ def test_an_exception_inside_the_block_still_leaves_a_valid_acquisition(tmp_path
 def test_writer_refuses_to_overwrite_an_acquisition(tmp_path: Path) -> None:
     with AcquisitionWriter.create(tmp_path, "garden") as w:
         w.append(synthetic_batch(8))
-    with pytest.raises(AcquisitionExistsError, match="garden-01 exists already .* not overwriting"):
+    with pytest.raises(
+        AcquisitionExistsError, match=r"garden-01 exists already .* not overwriting"
+    ):
         AcquisitionWriter.create(tmp_path, "garden", acquisition_id="garden-01")
     # Without an id it takes the next free index.
     with AcquisitionWriter.create(tmp_path, "garden") as w:
@@ -127,7 +129,7 @@ def test_writer_refuses_other_sensor_settings_and_unknown_environments(tmp_path:
 
 def test_writer_refuses_a_non_empty_directory_without_manifest(tmp_path: Path) -> None:
     (tmp_path / "notes.txt").write_text("mine")
-    with pytest.raises(DatasetError, match="not empty and has no manifest.json"):
+    with pytest.raises(DatasetError, match=r"not empty and has no manifest.json"):
         AcquisitionWriter.create(tmp_path, "lab")
 
 
@@ -161,9 +163,9 @@ def test_resume_writes_new_files_and_leaves_old_ones_untouched(tmp_path: Path) -
 def test_resume_refuses_an_unknown_acquisition_and_other_settings(tmp_path: Path) -> None:
     with AcquisitionWriter.create(tmp_path, "dining") as w:
         w.append(synthetic_batch(8))
-    with pytest.raises(ManifestError, match="no acquisition 'dining-02'.*dining-01"):
+    with pytest.raises(ManifestError, match=r"no acquisition 'dining-02'.*dining-01"):
         AcquisitionWriter.resume(tmp_path, "dining-02")
-    with pytest.raises(DatasetMismatchError, match="fps 8.0"):
+    with pytest.raises(DatasetMismatchError, match=r"fps 8.0"):
         AcquisitionWriter.resume(tmp_path, "dining-01", sensor=SensorConfig(fps=4.0))
 
 
@@ -182,7 +184,7 @@ def test_reader_selects_acquisitions_and_environments(dataset: Path) -> None:
     np.testing.assert_array_equal(garden.acquisition, np.repeat([0, 1], [60, 50]))
     one = load_frames(dataset, acquisitions=["lab-01"])
     assert one.pixels is not None and one.pixels.shape == (40, 24, 32)
-    with pytest.raises(DatasetError, match="no acquisitions of environment.* attic"):
+    with pytest.raises(DatasetError, match=r"no acquisitions of environment.* attic"):
         load_frames(dataset, environments=["attic"])
     with pytest.raises(ManifestError, match="no acquisition 'lab-09'"):
         load_frames(dataset, acquisitions=["lab-09"])

@@ -183,33 +183,43 @@ def load_frames(
     if pixels != "none":
         columns.append("pixels")
 
-    def load(job: tuple[Path, int, int]) -> None:
-        from thermal_odometry_cli.dataset.shards import read_table
+    import pyarrow as pa
 
-        path, row, count = job
-        table = read_table(path, columns)
-        if table.num_rows != count:
-            raise DatasetError(
-                f"{path} holds {table.num_rows} frames but the manifest says {count}; "
-                f"run `todo validate --data {root}`"
-            )
-        dst = slice(row, row + count)
-        out.frame_index[dst] = table.column("frame_index").to_numpy()
-        out.timestamp_ns[dst] = table.column("timestamp_ns").to_numpy()
-        np.divide(table.column("sensor_temp").to_numpy(), PIXEL_SCALE, out=out.sensor_temp_c[dst])
-        out.speed_dps[dst] = table.column("speed_dps").to_numpy()
-        out.angle_deg[dst] = table.column("angle_deg").to_numpy()
-        out.segment_id[dst] = table.column("segment_id").fill_null(NO_SEGMENT).to_numpy()
-        if out.pixels is not None:
-            pix = table.column("pixels")
-            for chunk in pix.chunks:
-                values = chunk.flatten().to_numpy().reshape(len(chunk), ROWS, COLS)
-                target = out.pixels[row : row + len(chunk)]
+    from thermal_odometry_cli.dataset.shards import iter_batches
+
+    memory_pool = pa.default_memory_pool()
+
+    def load(job: tuple[Path, int, int]) -> None:
+        path, start, count = job
+        end, row = start + count, start
+        mismatch = DatasetError(
+            f"{path} does not hold the {count} frames the manifest says; "
+            f"run `todo validate --data {root}`"
+        )
+        for b in iter_batches(path, columns):
+            n = b.num_rows
+            if row + n > end:
+                raise mismatch
+            dst = slice(row, row + n)
+            col = b.column
+            out.frame_index[dst] = col(0).to_numpy()
+            out.timestamp_ns[dst] = col(1).to_numpy()
+            np.divide(col(2).to_numpy(), PIXEL_SCALE, out=out.sensor_temp_c[dst])
+            out.speed_dps[dst] = col(3).to_numpy()
+            out.angle_deg[dst] = col(4).to_numpy()
+            out.segment_id[dst] = col(5).fill_null(NO_SEGMENT).to_numpy()
+            if out.pixels is not None:
+                values = col(6).flatten().to_numpy().reshape(n, ROWS, COLS)
                 if pixels == "celsius":
-                    np.divide(values, PIXEL_SCALE, out=target, dtype=np.float32)
+                    np.divide(values, PIXEL_SCALE, out=out.pixels[dst], dtype=np.float32)
                 else:
-                    target[...] = values
-                row += len(chunk)
+                    out.pixels[dst] = values
+            row = dst.stop
+        if row != end:
+            raise mismatch
+        # Hand the decoder's freed buffers back now: pyarrow's allocator keeps
+        # them per thread otherwise, which costs ~0.6x the output at peak.
+        memory_pool.release_unused()
 
     try:
         if threads > 1 and len(jobs) > 1:

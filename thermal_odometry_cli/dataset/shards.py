@@ -8,6 +8,7 @@ manifest can be rebuilt from the shards alone (``todo repair``).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -248,6 +249,24 @@ def read_table(path: Path, columns: list[str] | None = None) -> pa.Table:
         return pq.read_table(
             path, columns=columns, page_checksum_verification=True, use_threads=False
         )
+    except (pa.ArrowException, OSError) as e:
+        raise ShardError(f"{path} {_describe_unreadable(path, e)}") from None
+
+
+def iter_batches(
+    path: Path, columns: list[str], batch_size: int = 1024
+) -> Iterator[pa.RecordBatch]:
+    """Stream a shard's rows in small batches, verifying page checksums.
+
+    Small batches keep the decoder's transient memory to a few MB, whatever
+    the shard's size (the reader's peak-memory budget depends on it).
+
+    Raises:
+        ShardError: when the file is unreadable or its pages are corrupt.
+    """
+    try:
+        pf = pq.ParquetFile(path, page_checksum_verification=True)
+        yield from pf.iter_batches(batch_size=batch_size, columns=columns, use_threads=False)
     except (pa.ArrowException, OSError) as e:
         raise ShardError(f"{path} {_describe_unreadable(path, e)}") from None
 
