@@ -11,6 +11,7 @@ import click
 from thermal_odometry_cli import __version__
 from thermal_odometry_cli.cli.common import TodoGroup, configure_logging
 from thermal_odometry_cli.cli.dataset import info, repair, validate
+from thermal_odometry_cli.cli.simulate import simulate, view
 
 
 @click.group(cls=TodoGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -27,9 +28,11 @@ def cli(ctx: click.Context, quiet: bool, verbose: int) -> None:
 
     \b
     Start here:
+      todo simulate --preset tiny      a small dataset from the simulated rig
       todo info --data ./data          what a dataset holds (like Table 1)
       todo validate --data ./data      check it; exit 1 lists each problem
       todo repair --data ./data        finish a dataset left by a crash
+      todo view garden-01              look at an acquisition (GIF or PNG)
 
     Every command has --help with examples. Docs: docs/cli.md.
     """
@@ -41,6 +44,8 @@ def cli(ctx: click.Context, quiet: bool, verbose: int) -> None:
 cli.add_command(info)
 cli.add_command(validate)
 cli.add_command(repair)
+cli.add_command(simulate)
+cli.add_command(view)
 
 
 def main() -> None:

@@ -95,7 +95,8 @@ def summarize(root: Path) -> DatasetSummary:
             r = frames.rows(a)
             n += r.stop - r.start
             drops += count_drops(frames.frame_index[r], frames.timestamp_ns[r], frames.fps)
-            speeds.update(speeds_covered(frames.speed_dps[r], frames.segment_id[r]))
+            schedule = manifest.acquisition(a).speeds_dps
+            speeds.update(speeds_covered(frames.speed_dps[r], frames.segment_id[r], schedule))
         summary.environments.append(
             EnvironmentSummary(
                 environment=env,

@@ -253,10 +253,27 @@ def count_drops(frame_index: np.ndarray, timestamp_ns: np.ndarray, fps: float) -
     return int(np.maximum(np.maximum(by_index, by_time), 0).sum())
 
 
-def speeds_covered(speed_dps: np.ndarray, segment_id: np.ndarray) -> list[float]:
-    """The distinct |speed| of constant-speed frames, rounded to 0.1 deg/s, ascending."""
+def speeds_covered(
+    speed_dps: np.ndarray, segment_id: np.ndarray, schedule: Sequence[float] = ()
+) -> list[float]:
+    """The distinct |speed| of the constant-speed segments, ascending.
+
+    Each segment counts once, at its mean |speed|, snapped to the nearest
+    speed of ``schedule`` when within 1% (labels carry the servo's ripple),
+    else rounded to 1 deg/s.
+    """
     in_seg = segment_id != NO_SEGMENT
-    return [float(v) for v in np.unique(np.round(np.abs(speed_dps[in_seg]), 1))]
+    if not in_seg.any():
+        return []
+    _ids, inverse = np.unique(segment_id[in_seg], return_inverse=True)
+    sums = np.bincount(inverse, weights=np.abs(speed_dps[in_seg]).astype(np.float64))
+    means = sums / np.bincount(inverse)
+    out = np.round(means)
+    if len(schedule):
+        sched = np.asarray(schedule, dtype=np.float64)
+        nearest = sched[np.abs(means[:, None] - sched[None, :]).argmin(axis=1)]
+        out = np.where(np.abs(nearest - means) <= 0.01 * nearest, nearest, out)
+    return [float(v) for v in np.unique(out)]
 
 
 def acquisition_slices(frames: Frames) -> Sequence[tuple[str, str, slice]]:

@@ -107,9 +107,14 @@ def acquisition_header(record: AcquisitionRecord) -> dict[str, Any]:
 
 
 def dataset_header(manifest: Manifest) -> dict[str, Any]:
-    """The dataset-level facts every file carries (to rebuild a lost manifest)."""
+    """The dataset-level facts every file carries (to rebuild a lost manifest).
+
+    It leaves out when the dataset was created, so that the same frames give
+    byte-identical files (the simulator relies on it).
+    """
     d = manifest.to_dict()
-    d.pop("acquisitions")
+    for key in ("acquisitions", "created_utc"):
+        d.pop(key)
     return d
 
 
@@ -219,6 +224,7 @@ class AcquisitionWriter:
         simulated: bool = False,
         simulator: dict[str, Any] | None = None,
         environments: tuple[str, ...] | None = None,
+        started_utc: str | None = None,
         config: WriterConfig | None = None,
     ) -> AcquisitionWriter:
         """Start a new acquisition in the dataset at ``root`` (created if needed).
@@ -234,6 +240,7 @@ class AcquisitionWriter:
                 takes it; an existing one must match).
             simulator: The simulator's parameters, for a new simulated dataset.
             environments: Environment names of a new dataset (default: the paper's four).
+            started_utc: When recording started (ISO 8601); default now.
             config: Durability settings.
 
         Raises:
@@ -276,7 +283,7 @@ class AcquisitionWriter:
                 status="recording",
                 speeds_dps=speeds,
                 max_speed_dps=float(max_speed_dps or max(speeds, default=200.0)),
-                started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+                started_utc=started_utc or datetime.now(UTC).isoformat(timespec="seconds"),
                 source="simulated" if manifest.simulated else "recorded",
             )
             adir.mkdir(parents=True, exist_ok=True)

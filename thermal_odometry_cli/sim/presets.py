@@ -1,0 +1,280 @@
+"""``todo simulate``: whole datasets from the simulated rig.
+
+Each acquisition: a world for its environment, the sweep plan for its length,
+the servo's response to it, and the camera rendering frame after frame; the
+frames go through the GY-MCU90640 codec (the board's exact bytes and back) and
+into the dataset through the crash-safe writer, labelled from the servo's
+true motion:
+
+- ``speed_dps``: the servo's mean angular velocity over the frame's exposure
+  (both subpages), i.e. centred on mid-exposure. The instantaneous velocity
+  carries the servo's 50 Hz update ripple, which no frame can resolve.
+- ``angle_deg``: the servo angle at mid-exposure.
+- ``segment_id``: the pass whose constant-speed phase holds the whole
+  exposure, after the servo has settled; -1 during acceleration and reversal.
+
+Presets: ``paper`` reproduces Table 1 of the paper exactly (51,561 frames),
+``demo`` is sized for ``todo demo``, ``tiny`` for tests.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field, replace
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermal_odometry_cli.dataset.files import update_manifest
+from thermal_odometry_cli.dataset.schema import (
+    ENVIRONMENTS,
+    MANIFEST_FILE,
+    NO_SEGMENT,
+    FrameBatch,
+    Manifest,
+    SensorConfig,
+)
+from thermal_odometry_cli.dataset.writer import AcquisitionWriter, WriterConfig
+from thermal_odometry_cli.errors import AcquisitionExistsError, ThermalOdometryError
+from thermal_odometry_cli.rig.camera import decode_frames, encode_frames
+from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
+from thermal_odometry_cli.sim.scene import build_world
+from thermal_odometry_cli.sim.sensor import Camera, SensorParams
+from thermal_odometry_cli.sim.servo import ServoParams, simulate_servo
+
+log = logging.getLogger(__name__)
+
+SIMULATOR_VERSION = 1
+CHUNK_FRAMES = 512
+EPOCH = datetime(2026, 6, 1, tzinfo=UTC)  # simulated recordings are dated from here
+
+
+def _split(total: int, parts: int) -> list[int]:
+    """``total`` frames over ``parts`` acquisitions, the first ones one frame longer."""
+    base, extra = divmod(total, parts)
+    return [base + (i < extra) for i in range(parts)]
+
+
+PRESETS: dict[str, dict[str, list[int]]] = {
+    # Table 1 of the paper: acquisitions and frames per environment.
+    "paper": {
+        "lab": _split(12114, 4),
+        "dining": _split(12130, 4),
+        "kitchen": _split(12124, 4),
+        "garden": _split(15193, 6),
+    },
+    # Enough for the CNN to learn something in a few minutes on 2 cores.
+    "demo": {"lab": [1200] * 2, "dining": [1200] * 2, "kitchen": [1200] * 2, "garden": [1200] * 3},
+    # Every environment and three garden folds in under 3,000 frames, for tests.
+    "tiny": {"lab": [480], "dining": [480], "kitchen": [480], "garden": [480] * 3},
+}
+
+
+class SimulationError(ThermalOdometryError):
+    """The simulator cannot run with these settings."""
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """What ``todo simulate`` generates.
+
+    Attributes:
+        data: Dataset directory to create.
+        preset: ``paper``, ``demo`` or ``tiny``: the acquisitions and their lengths.
+        seed: Fixes everything: worlds, the sensor, the noise.
+        speeds_dps: The speed schedule.
+        accel_dps2: The controller's acceleration.
+        limits_deg: The sweep's angle limits.
+        sensor: The simulated camera.
+        servo: The simulated servo.
+        counts: Frames per acquisition per environment (default: the preset's).
+    """
+
+    data: Path = Path("data")
+    preset: str = "demo"
+    seed: int = 0
+    speeds_dps: tuple[float, ...] = field(default_factory=lambda: parse_speeds(DEFAULT_SPEEDS))
+    accel_dps2: float = 1500.0
+    limits_deg: tuple[float, float] = (0.0, 180.0)
+    sensor: SensorParams = field(default_factory=SensorParams)
+    servo: ServoParams = field(default_factory=ServoParams)
+    counts: dict[str, list[int]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.counts is None:
+            if self.preset not in PRESETS:
+                raise SimulationError(
+                    f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}"
+                )
+            object.__setattr__(self, "counts", PRESETS[self.preset])
+        if self.seed < 0:
+            raise SimulationError(f"seed must be >= 0, got {self.seed}")
+        assert self.counts is not None
+        unknown = set(self.counts) - set(ENVIRONMENTS)
+        if unknown:
+            raise SimulationError(f"the simulator has no model of {', '.join(sorted(unknown))}")
+
+    @property
+    def total_frames(self) -> int:
+        assert self.counts is not None
+        return sum(sum(v) for v in self.counts.values())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "simulator_version": SIMULATOR_VERSION,
+            "preset": self.preset,
+            "seed": self.seed,
+            "speeds_dps": list(self.speeds_dps),
+            "accel_dps2": self.accel_dps2,
+            "limits_deg": list(self.limits_deg),
+            "sensor": self.sensor.to_dict(),
+            "servo": asdict(self.servo),
+            "counts": self.counts,
+            "chunk_frames": CHUNK_FRAMES,
+        }
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+
+
+class AcquisitionSim:
+    """One simulated acquisition: its world, sweep plan, servo motion and camera.
+
+    Args:
+        config: The simulation settings.
+        environment: Its environment.
+        index: Its 1-based index in the environment (it seeds the placement).
+        frames: How many frames it records.
+
+    Raises:
+        SimulationError: the sweep plan does not fit ``frames``.
+    """
+
+    def __init__(self, config: SimulateConfig, environment: str, index: int, frames: int) -> None:
+        env_code = ENVIRONMENTS.index(environment)
+        self.config, self.frames = config, frames
+        self.world = build_world(
+            environment,
+            layout_seed=_seed(config.seed, 1, env_code),
+            acquisition_seed=_seed(config.seed, 2, env_code, index),
+        )
+        self.fps = config.sensor.fps
+        try:
+            self.plan = SweepPlan.for_duration(
+                config.speeds_dps,
+                frames / self.fps,
+                limits_deg=config.limits_deg,
+                accel_dps2=config.accel_dps2,
+            )
+            self.trace = simulate_servo(self.plan, config.servo, frames / self.fps + 1.0)
+        except ThermalOdometryError as e:
+            raise SimulationError(f"{environment}-{index:02d}: {e}") from None
+        self.rng = np.random.default_rng(_seed(config.seed, 3, env_code, index))
+        self.camera = Camera(
+            config.sensor, self.world, sensor_seed=_seed(config.seed, 4), rng=self.rng
+        )
+        self.started = EPOCH + timedelta(days=7 * env_code + index, hours=self.world.params["hour"])
+
+    @property
+    def started_utc(self) -> str:
+        return self.started.isoformat(timespec="seconds")
+
+    def chunks(self) -> Iterator[FrameBatch]:
+        """The frames, labelled, in chunks of :data:`CHUNK_FRAMES`."""
+        s, passes = self.config.sensor, self.plan.passes
+        seg_lo = np.array([p.t_cruise for p in passes]) + self.config.servo.settle_s
+        seg_hi = np.array([p.t_decel for p in passes])
+        period = 1.0 / self.fps
+        epoch_ns = int(self.started.timestamp() * 1e9)
+        for start in range(0, self.frames, CHUNK_FRAMES):
+            k = np.arange(start, min(start + CHUNK_FRAMES, self.frames))
+            t0 = k * period
+            pixels, ta = self.camera.frames(t0, self.trace.angle)
+            pixels, ta = decode_frames(encode_frames(pixels, ta))  # the board's bytes, and back
+            a0, a_mid = self.trace.angle(t0), self.trace.angle(t0 + period / 2)
+            a1 = self.trace.angle(t0 + period)
+            j = np.clip(np.searchsorted(seg_lo, t0, side="right") - 1, 0, len(passes) - 1)
+            in_seg = (t0 >= seg_lo[j]) & (t0 + period <= seg_hi[j])
+            jitter = self.rng.uniform(0, s.latency_jitter_s, len(k))
+            arrival = t0 + period + s.transfer_s + jitter
+            yield FrameBatch(
+                pixels=pixels,
+                timestamp_ns=epoch_ns + np.rint(arrival * 1e9).astype(np.int64),
+                sensor_temp=ta,
+                speed_dps=((a1 - a0) / period).astype(np.float32),
+                angle_deg=a_mid.astype(np.float32),
+                segment_id=np.where(in_seg, j, NO_SEGMENT).astype(np.int32),
+                frame_index=k.astype(np.int64),
+            )
+
+    def batch(self) -> FrameBatch:
+        """All its frames at once."""
+        return FrameBatch.concat(list(self.chunks()))
+
+
+def sensor_config(params: SensorParams) -> SensorConfig:
+    """The dataset's sensor record for a simulated camera."""
+    return SensorConfig(
+        fov_deg=params.fov_deg,
+        refresh_hz=params.refresh_hz,
+        fps=params.fps,
+        reading_pattern=params.reading_pattern,
+    )
+
+
+def simulate_dataset(config: SimulateConfig, *, show_progress: bool = False) -> Manifest:
+    """Generate a whole dataset in ``config.data``.
+
+    Raises:
+        AcquisitionExistsError: ``config.data`` already holds a dataset.
+        SimulationError: the settings cannot be simulated.
+    """
+    from thermal_odometry_cli.progress import progress
+
+    root = Path(config.data)
+    if (root / MANIFEST_FILE).exists():
+        raise AcquisitionExistsError(
+            f"{root} already holds a dataset, not overwriting; pass another --data or remove it"
+        )
+    assert config.counts is not None
+    sim = config.to_dict()
+    sim["acquisitions"] = {}
+    jobs = [
+        (env, i + 1, n) for env in ENVIRONMENTS for i, n in enumerate(config.counts.get(env, []))
+    ]
+    bar = progress(
+        range(config.total_frames),
+        desc=f"simulate {config.preset}",
+        unit="frame",
+        enabled=show_progress,
+    )
+    ticks = iter(bar)
+    for env, index, n in jobs:
+        acq = AcquisitionSim(config, env, index, n)
+        with AcquisitionWriter.create(
+            root,
+            env,
+            sensor=sensor_config(config.sensor),
+            speeds_dps=config.speeds_dps,
+            simulated=True,
+            simulator=sim,
+            started_utc=acq.started_utc,
+            config=WriterConfig(durable_frames=CHUNK_FRAMES),
+        ) as w:
+            for batch in acq.chunks():
+                w.append(batch)
+                for _ in range(len(batch)):
+                    next(ticks, None)
+        sim["acquisitions"][w.record.id] = {
+            **acq.world.params,
+            "passes": len(acq.plan.passes),
+            "dwell_s": round(acq.plan.dwell_s, 3),
+        }
+        update_manifest(root, lambda m: replace(m, simulator=dict(sim)))
+    for _ in ticks:  # finish the bar
+        pass
+    return Manifest.read(root)

@@ -1,0 +1,304 @@
+"""The simulated MLX90640 on its GY-MCU90640 board.
+
+What it models, each from the datasheet or the board's manual
+(``../shared/reference/hardware.md``):
+
+- **Optics.** 24 x 32 pixels over the lens's field of view (55 x 35 deg BAB by
+  default, 110 x 75 deg BAA), equal angular pitch; each pixel integrates the
+  scene over its footprint (a box one pitch wide and high).
+- **Timing.** The refresh setting is per subpage (16 Hz = 8 full frames/s).
+  In chess mode the two subpages are the two colours of a checkerboard and are
+  measured one subpage period apart, each integrating over its own period:
+  a rotating camera smears each subpage (motion blur) and displaces the two
+  against each other by ``omega * T_sub * 32 / FOV_x`` pixels.
+- **Noise.** Temporal noise per pixel, RMS from the datasheet's figure for the
+  lens and refresh rate, rising towards the corners; per-pixel fixed-pattern
+  offsets (one camera, so the same in every acquisition of a dataset).
+- **Sensor temperature Ta.** The board warms up after power-on (settling over
+  minutes) and then wanders slowly; its drift leaks into the readings a little.
+- **Output.** Quantised to 0.01 degC and clamped to -40..300 degC; the
+  board's bytes are produced by :func:`thermal_odometry_cli.rig.camera.encode_frames`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from thermal_odometry_cli.dataset.schema import (
+    COLS,
+    LENSES_DEG,
+    PIXEL_MAX_C,
+    PIXEL_MIN_C,
+    REFRESH_RATES_HZ,
+    ROWS,
+)
+from thermal_odometry_cli.sim.scene import AZ_CELLS, AZ_STEP_DEG, World, elevations
+
+# Datasheet Fig. 19 (read off the graph), RMS temporal noise in degC per refresh setting.
+NOISE_RMS_C: dict[str, dict[float, float]] = {
+    "BAA": dict(
+        zip(REFRESH_RATES_HZ, (0.10, 0.13, 0.18, 0.25, 0.36, 0.52, 0.73, 1.04), strict=True)
+    ),
+    "BAB": dict(zip(REFRESH_RATES_HZ, (0.18, 0.25, 0.35, 0.48, 0.68, 0.98, 1.4, 2.0), strict=True)),
+}
+
+GY_BAUD = 460800
+FRAME_BITS = 1544 * 10  # 8N1: 10 bits per byte on the wire
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """The simulated camera's settings.
+
+    Attributes:
+        lens: ``BAB`` (55 x 35 deg) or ``BAA`` (110 x 75 deg).
+        refresh_hz: The MLX90640 refresh setting (per subpage).
+        reading_pattern: ``chess`` (default) or ``interleaved`` (TV mode: the
+            subpages are alternate rows).
+        noise_scale: Multiplies the datasheet noise (0 turns noise off).
+        corner_noise_gain: Noise at the far corners relative to the centre.
+        fixed_pattern_c: RMS of the per-pixel offsets left after calibration.
+        ta_self_heating_c: How far the sensor settles above ambient.
+        ta_settle_s: Time constant of that warm-up.
+        ta_wander_c: RMS of Ta's slow random walk over one minute.
+        ta_leak: Fraction of Ta's deviation from its settled value that shows in readings.
+        latency_jitter_s: Spread of the host's arrival timestamps.
+    """
+
+    lens: str = "BAB"
+    refresh_hz: float = 16.0
+    reading_pattern: str = "chess"
+    noise_scale: float = 1.0
+    corner_noise_gain: float = 1.5
+    fixed_pattern_c: float = 0.25
+    ta_self_heating_c: float = 8.0
+    ta_settle_s: float = 100.0
+    ta_wander_c: float = 0.05
+    ta_leak: float = 0.03
+    latency_jitter_s: float = 0.002
+
+    def __post_init__(self) -> None:
+        if self.lens not in LENSES_DEG:
+            raise ValueError(f"lens must be one of {sorted(LENSES_DEG)}, got {self.lens!r}")
+        if self.refresh_hz not in REFRESH_RATES_HZ:
+            raise ValueError(f"refresh_hz must be one of {REFRESH_RATES_HZ}")
+        if self.reading_pattern not in ("chess", "interleaved"):
+            raise ValueError("reading_pattern must be 'chess' or 'interleaved'")
+        if self.noise_scale < 0 or self.corner_noise_gain < 1:
+            raise ValueError("noise_scale must be >= 0 and corner_noise_gain >= 1")
+
+    @property
+    def fov_deg(self) -> tuple[float, float]:
+        return LENSES_DEG[self.lens]
+
+    @property
+    def fps(self) -> float:
+        """Full frames per second: half the subpage rate."""
+        return self.refresh_hz / 2
+
+    @property
+    def subpage_s(self) -> float:
+        return 1.0 / self.refresh_hz
+
+    @property
+    def pitch_deg(self) -> tuple[float, float]:
+        """Angular size of one pixel (horizontal, vertical)."""
+        return self.fov_deg[0] / COLS, self.fov_deg[1] / ROWS
+
+    @property
+    def noise_rms_c(self) -> float:
+        """The datasheet's temporal noise for this lens and refresh rate."""
+        return NOISE_RMS_C[self.lens][self.refresh_hz] * self.noise_scale
+
+    @property
+    def transfer_s(self) -> float:
+        """Time to send one frame over the serial line at 460800 baud."""
+        return FRAME_BITS / GY_BAUD
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def subpage_mask(pattern: str) -> np.ndarray:
+    """(24, 32) bool: True where a pixel belongs to subpage 1."""
+    r, c = np.mgrid[0:ROWS, 0:COLS]
+    return np.asarray(((r + c) % 2 == 1) if pattern == "chess" else (r % 2 == 1))
+
+
+def noise_gain(corner_gain: float) -> np.ndarray:
+    """(24, 32) temporal-noise multiplier: 1 in the centre, ``corner_gain`` at the corners."""
+    r, c = np.mgrid[0:ROWS, 0:COLS]
+    rho2 = ((r - 11.5) / 11.5) ** 2 / 2 + ((c - 15.5) / 15.5) ** 2 / 2
+    return np.asarray(1.0 + (corner_gain - 1.0) * rho2**2)
+
+
+def pixel_offsets_deg(params: SensorParams) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth offset of each column and elevation of each row, relative to the optical axis.
+
+    Column 0 is the image's left edge: it looks furthest counter-clockwise.
+    """
+    px, py = params.pitch_deg
+    return -(np.arange(COLS) - 15.5) * px, (11.5 - np.arange(ROWS)) * py
+
+
+class Camera:
+    """One simulated camera looking at one world.
+
+    Args:
+        params: Sensor settings.
+        world: What it looks at.
+        sensor_seed: Fixes this physical sensor's fixed-pattern offsets.
+        rng: Draws the temporal noise and Ta's wandering.
+    """
+
+    def __init__(
+        self, params: SensorParams, world: World, sensor_seed: int, rng: np.random.Generator
+    ) -> None:
+        self.params = params
+        self.world = world
+        self.rng = rng
+        self.col_az, self.row_el = pixel_offsets_deg(params)
+        self.mask1 = subpage_mask(params.reading_pattern)
+        self.gain = noise_gain(params.corner_noise_gain)
+        self.fixed = np.random.default_rng(sensor_seed).normal(
+            0.0, params.fixed_pattern_c, (ROWS, COLS)
+        )
+        self._rows, self._cum = self._tables(world.panorama)
+        self._walk = 0.0  # Ta's random walk so far (frames are rendered in chunks)
+
+    def _tables(self, pano: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel row: the scene averaged over the row's footprint, and its running integral."""
+        px, py = self.params.pitch_deg
+        el = elevations()
+        # Vertical footprint: mean over [el - py/2, el + py/2] via the running sum down the rows.
+        csum = np.concatenate([np.zeros((1, AZ_CELLS)), np.cumsum(pano, axis=0, dtype=np.float64)])
+        edges = (el[0] + AZ_STEP_DEG / 2 - self.row_el)[:, None] / AZ_STEP_DEG
+        top, bottom = edges - py / 2 / AZ_STEP_DEG, edges + py / 2 / AZ_STEP_DEG
+        rows = np.stack(
+            [
+                (_interp_rows(csum, bottom[r, 0]) - _interp_rows(csum, top[r, 0]))
+                / (bottom[r, 0] - top[r, 0])
+                for r in range(ROWS)
+            ]
+        )
+        # Horizontal footprint: a box one pitch wide, applied exactly in frequency space
+        # (the panorama is periodic in azimuth).
+        f = np.fft.rfftfreq(AZ_CELLS, d=AZ_STEP_DEG)
+        rows = np.fft.irfft(np.fft.rfft(rows, axis=1) * np.sinc(f * px), n=AZ_CELLS, axis=1)
+        cum = np.concatenate([np.zeros((ROWS, 1)), np.cumsum(rows, axis=1)], axis=1) * AZ_STEP_DEG
+        return rows, cum
+
+    def _integral(self, x_deg: np.ndarray) -> np.ndarray:
+        """Running integral of each row's profile up to azimuth ``x`` (any real, periodic).
+
+        ``x_deg`` has shape (..., 32); the result (..., 24, 32).
+        """
+        q = x_deg / AZ_STEP_DEG
+        turns = np.floor(q / AZ_CELLS)
+        q = q - turns * AZ_CELLS
+        k = np.minimum(q.astype(np.int64), AZ_CELLS - 1)
+        frac = q - k
+        total = self._cum[:, -1]  # (24,)
+        c0 = self._cum[:, k]  # (24, ..., 32)
+        c1 = self._cum[:, k + 1]
+        out = c0 + frac[None] * (c1 - c0) + turns[None] * total.reshape((ROWS,) + (1,) * x_deg.ndim)
+        return np.moveaxis(out, 0, -2)
+
+    def _point(self, x_deg: np.ndarray) -> np.ndarray:
+        q = (x_deg / AZ_STEP_DEG) % AZ_CELLS
+        k = q.astype(np.int64) % AZ_CELLS
+        frac = q - np.floor(q)
+        v = self._rows[:, k] * (1 - frac[None]) + self._rows[:, (k + 1) % AZ_CELLS] * frac[None]
+        return np.moveaxis(v, 0, -2)
+
+    def exposure(self, h0: np.ndarray, h1: np.ndarray) -> np.ndarray:
+        """Each pixel's scene temperature averaged over an exposure that turns from heading
+        ``h0`` to ``h1`` (deg, shape (n,)): footprint and motion blur. Returns (n, 24, 32)."""
+        a = h0[:, None] + self.col_az[None, :]
+        b = h1[:, None] + self.col_az[None, :]
+        width = (b - a)[:, None, :]
+        still = np.abs(width) < 1e-3
+        with np.errstate(invalid="ignore", divide="ignore"):
+            blurred = (self._integral(b) - self._integral(a)) / width
+        if still.any():
+            blurred = np.where(still, self._point((a + b) / 2), blurred)
+        return np.asarray(blurred)
+
+    def _movers(self, values: np.ndarray, t: np.ndarray, h0: np.ndarray, h1: np.ndarray) -> None:
+        """Paint the movers over (n, 24, 32) ``values`` seen between headings h0 and h1."""
+        px, py = self.params.pitch_deg
+        heading = (h0 + h1) / 2
+        blur = np.abs(h1 - h0)[:, None]
+        for m in self.world.movers:
+            rel = (m.azimuth(t) - heading + 180.0) % 360.0 - 180.0  # (n,)
+            d = self.col_az[None, :] - rel[:, None]  # pixel centre relative to the mover, deg
+            half = (px + blur) / 2
+            over_x = np.clip(
+                np.minimum(d + half, m.width_deg / 2) - np.maximum(d - half, -m.width_deg / 2),
+                0,
+                None,
+            ) / (2 * half)
+            e = self.row_el - m.el_deg
+            over_y = (
+                np.clip(
+                    np.minimum(e + py / 2, m.height_deg / 2)
+                    - np.maximum(e - py / 2, -m.height_deg / 2),
+                    0,
+                    None,
+                )
+                / py
+            )
+            cover = over_y[None, :, None] * over_x[:, None, :]
+            values *= 1.0 - cover
+            values += cover * m.temp_c
+
+    def frames(
+        self, t_start: np.ndarray, heading_at: Callable[[np.ndarray], np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Render frames whose first subpage starts at ``t_start`` (s since power-on).
+
+        Args:
+            t_start: (n,) start of each frame's first subpage.
+            heading_at: The camera's heading (deg) at any times.
+
+        Returns:
+            pixels (n, 24, 32) int16 centi-degC as the sensor reports them, and
+            Ta (n,) int16 centi-degC.
+        """
+        p = self.params
+        ts = p.subpage_s
+        h = heading_at(np.concatenate([t_start, t_start + ts, t_start + 2 * ts])).reshape(3, -1)
+        sub = []
+        for s in (0, 1):
+            v = self.exposure(h[s], h[s + 1])
+            self._movers(v, t_start + (s + 0.5) * ts, h[s], h[s + 1])
+            sub.append(v)
+        temps = np.where(self.mask1[None], sub[1], sub[0])
+        ta = self._ta(t_start + 2 * ts)
+        settled = self.world.ambient_c + p.ta_self_heating_c
+        temps += self.fixed[None] + p.ta_leak * (ta - settled)[:, None, None]
+        if p.noise_rms_c > 0:
+            temps += self.rng.standard_normal(temps.shape) * (p.noise_rms_c * self.gain)[None]
+        pixels = np.clip(np.rint(temps * 100), PIXEL_MIN_C * 100, PIXEL_MAX_C * 100)
+        return pixels.astype(np.int16), np.rint(ta * 100).astype(np.int16)
+
+    def _ta(self, t: np.ndarray) -> np.ndarray:
+        p = self.params
+        warm = p.ta_self_heating_c * (1.0 - 0.6 * np.exp(-t / p.ta_settle_s))
+        steps = self.rng.standard_normal(len(t)) * p.ta_wander_c * math.sqrt(1 / p.fps / 60)
+        walk = self._walk + np.cumsum(steps)
+        if len(walk):
+            self._walk = float(walk[-1])
+        return np.asarray(self.world.ambient_c + warm + walk)
+
+
+def _interp_rows(csum: np.ndarray, at: float) -> np.ndarray:
+    """Row ``at`` (fractional) of a running sum, linearly interpolated."""
+    k = int(np.clip(math.floor(at), 0, csum.shape[0] - 2))
+    frac = float(np.clip(at - k, 0.0, 1.0))
+    return np.asarray(csum[k] * (1 - frac) + csum[k + 1] * frac)

@@ -1,0 +1,91 @@
+"""The simulated servo: the controller's 50 Hz pulse updates and the servo's own response.
+
+The micro-controller computes the sweep plan's trapezoidal profile and sends a
+new position pulse every 20 ms (a staircase). A hobby servo (MG996R-like)
+follows its commanded position through its internal position loop, modelled as
+a critically damped second-order system of natural frequency
+``bandwidth_hz``: it lags the command by about ``2 / omega_n`` and smooths the
+staircase, leaving a small 50 Hz velocity ripple, as real servos do.
+
+The true angle is computed on a 1 kHz grid; the camera model samples it at
+exposure boundaries and the labels are derived from it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from thermal_odometry_cli.rig.sweep import SweepError, SweepPlan
+
+
+@dataclass(frozen=True)
+class ServoParams:
+    """A positional hobby servo (defaults: MG996R-like, with a small camera on it).
+
+    Attributes:
+        range_deg: Mechanical range.
+        max_speed_dps: Fastest it turns (MG996R: about 0.17 s / 60 deg).
+        bandwidth_hz: Natural frequency of its position loop.
+        update_hz: Rate of position pulses from the controller.
+    """
+
+    range_deg: float = 180.0
+    max_speed_dps: float = 350.0
+    bandwidth_hz: float = 6.0
+    update_hz: float = 50.0
+
+    @property
+    def lag_s(self) -> float:
+        """Mean delay of the response behind the command (ZOH + second order)."""
+        return 0.5 / self.update_hz + 2.0 / (2 * math.pi * self.bandwidth_hz)
+
+    @property
+    def settle_s(self) -> float:
+        """Time after a change of speed until the velocity is within 0.1% again."""
+        return 0.5 / self.update_hz + 9.2 / (2 * math.pi * self.bandwidth_hz)
+
+
+@dataclass
+class ServoTrace:
+    """The servo's true angle on a regular time grid."""
+
+    t0: float
+    dt: float
+    angle_deg: np.ndarray
+
+    def angle(self, t: np.ndarray) -> np.ndarray:
+        """True angle (deg) at times ``t`` (linear interpolation on the 1 kHz grid)."""
+        grid = self.t0 + self.dt * np.arange(len(self.angle_deg))
+        return np.asarray(np.interp(t, grid, self.angle_deg))
+
+
+def simulate_servo(
+    plan: SweepPlan, servo: ServoParams, t_end: float, dt: float = 1e-3
+) -> ServoTrace:
+    """The servo's angle from 0 to ``t_end`` seconds, following ``plan``.
+
+    Raises:
+        SweepError: when the plan asks more than the servo can do.
+    """
+    if max(plan.speeds_dps, default=0.0) > servo.max_speed_dps:
+        raise SweepError(
+            f"{max(plan.speeds_dps):g} deg/s is faster than the servo's "
+            f"{servo.max_speed_dps:g} deg/s"
+        )
+    span = plan.limits_deg[1] - plan.limits_deg[0]
+    if span > servo.range_deg:
+        raise SweepError(f"the sweep spans {span:g} deg, more than the servo's {servo.range_deg:g}")
+    wn = 2 * math.pi * servo.bandwidth_hz
+    # Kernel of a critically damped 2nd-order system, h(t) = wn^2 t exp(-wn t), to 12/wn.
+    k_t = np.arange(0.0, 12.0 / wn, dt)
+    kernel = wn**2 * k_t * np.exp(-wn * k_t)
+    kernel /= kernel.sum()
+    pre = len(kernel)
+    t = -pre * dt + dt * np.arange(math.ceil(t_end / dt) + pre + 1)
+    held = np.floor(t * servo.update_hz) / servo.update_hz  # 50 Hz zero-order hold
+    command = plan.angle(np.maximum(held, 0.0))
+    angle = np.convolve(command, kernel, mode="full")[: len(t)]
+    return ServoTrace(t0=0.0, dt=dt, angle_deg=angle[pre:])
