@@ -6,6 +6,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.factories import synthetic_batch
@@ -117,7 +118,51 @@ def test_a_corrupt_manifest_is_moved_aside_and_rebuilt(dataset: Path) -> None:
     report = repair_dataset(dataset)
     assert report.actions[0].startswith("moved unreadable manifest aside to manifest.json.corrupt")
     assert (dataset / "manifest.json.corrupt").read_text() == "{"
-    assert report.frames == 150
+    assert (report.frames, report.exit_code) == (150, 0)
+    assert validate_dataset(dataset).errors == []
+
+
+def test_a_complete_temporary_manifest_is_kept(dataset: Path) -> None:
+    os.replace(dataset / MANIFEST_FILE, dataset / "manifest.json.0.tmp")
+    report = repair_dataset(dataset)
+    assert report.actions == ["kept complete manifest.json.0.tmp as manifest.json"]
+    assert validate_dataset(dataset).problems == []
+
+
+def test_a_crash_before_the_first_manifest_leaves_nothing_to_keep(tmp_path: Path) -> None:
+    (tmp_path / ".manifest.lock").touch()
+    (tmp_path / "manifest.json.0.tmp").write_text('{"format": "todo-thermal-od')
+    (tmp_path / "acquisitions/garden-01").mkdir(parents=True)
+    (tmp_path / "acquisitions/garden-01/.writer.lock").touch()
+    report = repair_dataset(tmp_path)
+    assert report.exit_code == 0 and report.frames == 0
+    assert report.actions[-1].startswith("no frame was ever written")
+    assert not (tmp_path / "acquisitions").exists() or not any(
+        (tmp_path / "acquisitions").iterdir()
+    )
+    with AcquisitionWriter.create(tmp_path, "garden") as w:  # the directory is usable again
+        w.append(synthetic_batch(8))
+    assert validate_dataset(tmp_path).problems == []
+
+
+def test_repair_keeps_keys_it_does_not_know_and_says_nothing_when_nothing_changed(
+    dataset: Path,
+) -> None:
+    import json
+
+    path = dataset / MANIFEST_FILE
+    data = json.loads(path.read_text())
+    data["license"] = "CC-BY-4.0"
+    path.write_text(json.dumps(data))
+    report = repair_dataset(dataset)
+    assert (report.actions, report.exit_code) == ([], 0)
+    assert json.loads(path.read_text())["license"] == "CC-BY-4.0"
+    data["acquisitions"][0]["frames"] = 41
+    data["acquisitions"][0]["shards"][0]["frames"] = 41
+    path.write_text(json.dumps(data))
+    report = repair_dataset(dataset)
+    assert report.actions == ["rewrote manifest.json to match the files: lab-01 (41 -> 40 frames)"]
+    assert json.loads(path.read_text())["license"] == "CC-BY-4.0"
 
 
 def test_a_corrupt_shard_is_moved_aside_and_its_frames_counted(dataset: Path) -> None:
@@ -129,7 +174,8 @@ def test_a_corrupt_shard_is_moved_aside_and_its_frames_counted(dataset: Path) ->
     )
     assert report.actions[1] == "removed garden-02 from the manifest: it holds no frames"
     assert (report.lost_frames, report.exit_code) == (50, 3)
-    assert validate_dataset(dataset).errors == []
+    assert [p.code for p in validate_dataset(dataset).problems] == ["unlisted-file"]
+    assert repair_dataset(dataset).actions == []  # a second repair has nothing to do
 
 
 def test_a_deleted_shard_counts_as_lost(dataset: Path) -> None:
@@ -163,8 +209,10 @@ def test_repair_fails_when_nothing_can_be_rebuilt(tmp_path: Path) -> None:
 def test_repair_refuses_an_acquisition_being_written(tmp_path: Path) -> None:
     with AcquisitionWriter.create(tmp_path, "lab") as w:
         w.append(synthetic_batch(8))
+        before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
         with pytest.raises(RepairError, match="being written by another process"):
             repair_dataset(tmp_path)
+        assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
 
 
 def test_repair_refuses_overlapping_files(dataset: Path) -> None:
@@ -174,10 +222,44 @@ def test_repair_refuses_overlapping_files(dataset: Path) -> None:
         repair_dataset(dataset)
 
 
+def test_a_crash_during_compaction_with_a_short_part_keeps_each_frame_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = WriterConfig(durable_frames=8, shard_frames=16)
+    w = AcquisitionWriter.create(tmp_path, "garden", config=config)
+    batch = synthetic_batch(30)
+    w.append(batch.slice(0, 5))
+    w.flush()  # a short part, as after a stalled camera: parts of 5, 8, 8, 8, 1 frames
+    w.append(batch.slice(5, 30))
+
+    def die(*args: object) -> None:
+        raise SystemExit("killed between the shards and the manifest")
+
+    monkeypatch.setattr(writer_module, "write_manifest", die)
+    with pytest.raises(SystemExit):
+        w.close()
+    monkeypatch.undo()
+    report = repair_dataset(tmp_path)
+    assert report.exit_code == 0
+    assert validate_dataset(tmp_path).problems == []
+    frames = load_frames(tmp_path, pixels="raw")
+    assert frames.pixels is not None
+    np.testing.assert_array_equal(frames.pixels, batch.pixels)
+
+
+def test_resume_after_a_crash_that_left_no_frame(tmp_path: Path) -> None:
+    crashed_writer(tmp_path, 3)  # nothing durable
+    with AcquisitionWriter.resume(tmp_path, "garden-01") as w:
+        w.append(synthetic_batch(8))
+    assert Manifest.read(tmp_path).acquisition("garden-01").frames == 8
+    assert validate_dataset(tmp_path).problems == []
+
+
 def test_resume_after_a_crash_recovers_first(tmp_path: Path) -> None:
     crashed_writer(tmp_path, 20)  # 16 durable
     with AcquisitionWriter.resume(tmp_path, "garden-01") as w:
         assert w._next_index == 16
         w.append(synthetic_batch(4, first_index=16, t0_ns=2 * 10**18))
     assert Manifest.read(tmp_path).acquisition("garden-01").frames == 20
-    assert validate_dataset(tmp_path).errors == []
+    # The pause between the crash and the resume shows as dropped frames, nothing else.
+    assert [p.code for p in validate_dataset(tmp_path).problems] == ["frame-drops"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -65,7 +66,9 @@ def rewrite_shard(root: Path, change: Callable[[dict[str, np.ndarray]], None]) -
         ],
         schema=table.schema,
     )
-    rec = write_shard(path, new, kind="shard", acquisition=meta.acquisition, dataset=meta.dataset)
+    rec = write_shard(
+        root, path, new, kind="shard", acquisition=meta.acquisition, dataset=meta.dataset
+    )
 
     def fix(data: dict[str, Any]) -> None:
         a = acq(data)
@@ -137,12 +140,71 @@ def frames_disagree(data: dict[str, Any]) -> None:
     a["shards"][0]["last_index"] += 1
 
 
+def with_nulls(column: str) -> Callable[[Path], None]:
+    """Rewrite garden-01's shard with a null in ``column`` (the schema marks it non-null)."""
+
+    def change(root: Path) -> None:
+        path = root / SHARD
+        table = pq.read_table(path)
+        i = table.schema.get_field_index(column)
+        col = table.column(column).combine_chunks()
+        mask = np.zeros(len(col), bool)
+        mask[3] = True
+        if column == "pixels":
+            flat = col.flatten().to_numpy().copy()
+            values = pa.array(flat, pa.int16(), mask=np.arange(len(flat)) == 100)
+            arr: pa.Array = pa.FixedSizeListArray.from_arrays(values, 768)
+        else:
+            arr = pa.array(col.to_numpy(zero_copy_only=False), col.type, mask=mask)
+        field = pa.field(column, col.type, nullable=True)
+        table = table.set_column(i, field, arr).replace_schema_metadata(table.schema.metadata)
+        pq.write_table(table, path)
+        relist(root)
+
+    return change
+
+
+def bad_shard_metadata(root: Path) -> None:
+    path = root / SHARD
+    table = pq.read_table(path)
+    md = dict(table.schema.metadata)
+    md[b"todo.acquisition"] = b"[1, 2]"
+    pq.write_table(table.replace_schema_metadata(md), path)
+    relist(root)
+
+
+def zero_rows(root: Path) -> None:
+    path = root / SHARD
+    table = pq.read_table(path)
+    md = dict(table.schema.metadata)
+    md[b"todo.frames"] = b"[0, 0, 0]"
+    pq.write_table(table.slice(0, 0).replace_schema_metadata(md), path)
+    relist(root)
+
+
+def shard_is_a_directory(root: Path) -> None:
+    (root / SHARD).unlink()
+    (root / SHARD).mkdir()
+
+
+def shard_in_a_subdirectory(root: Path) -> None:
+    sub = root / "spare"
+    sub.mkdir()
+    os.replace(root / SHARD, sub / "shard-0000.parquet")
+    edit_manifest(root, lambda d: acq(d)["shards"][0].update(path="spare/shard-0000.parquet"))
+
+
+def deeply_nested(root: Path) -> None:
+    (root / MANIFEST_FILE).write_text("[" * 100_000 + "]" * 100_000)
+
+
 def _two_shards_overlapping(root: Path) -> None:
     """garden-01 as two shards whose index ranges go back (each fine on its own)."""
     path = root / SHARD
     meta, table = read_verified(path)
     second = path.with_name("shard-0001.parquet")
     rec = write_shard(
+        root,
         second,
         table.slice(20, 20),
         kind="shard",
@@ -152,7 +214,7 @@ def _two_shards_overlapping(root: Path) -> None:
 
     def add(data: dict[str, Any]) -> None:
         a = acq(data)
-        a["shards"].append({**rec.__dict__, "path": second.relative_to(root).as_posix()})
+        a["shards"].append(rec.to_dict())
         a["frames"] += rec.frames
 
     edit_manifest(root, add)
@@ -217,8 +279,36 @@ BROKEN: dict[str, tuple[Callable[[Path], None], set[str]]] = {
         {"duplicate-acquisition"},
     ),
     "unknown environment": (
-        lambda r: edit_manifest(r, lambda d: acq(d, "lab-01").update(environment="attic")),
-        {"unknown-environment", "wrong-environment"},
+        lambda r: edit_manifest(
+            r, lambda d: d.update(environments=["dining", "kitchen", "garden"])
+        ),
+        {"unknown-environment"},
+    ),
+    "null pixel value": (with_nulls("pixels"), {"null-values"}),
+    "null frame index": (with_nulls("frame_index"), {"null-values"}),
+    "null timestamp": (with_nulls("timestamp_ns"), {"null-values"}),
+    "null speed": (with_nulls("speed_dps"), {"null-values"}),
+    "null acquisition id": (with_nulls("acquisition_id"), {"null-values"}),
+    "shard metadata not an object": (bad_shard_metadata, {"bad-metadata"}),
+    "zero-row shard": (zero_rows, {"empty-shard"}),
+    "shard is a directory": (shard_is_a_directory, {"not-a-file"}),
+    "shard outside its acquisition directory": (
+        shard_in_a_subdirectory,
+        {"shard-outside-acquisition"},
+    ),
+    "deeply nested manifest": (deeply_nested, {"manifest"}),
+    "format version not an integer": (
+        lambda r: edit_manifest(r, lambda d: d.update(format_version=True)),
+        {"manifest"},
+    ),
+    "units not an object": (lambda r: edit_manifest(r, lambda d: d.update(units=5)), {"manifest"}),
+    "id disagrees with its environment": (
+        lambda r: edit_manifest(r, lambda d: acq(d, "lab-01").update(environment="kitchen")),
+        {"manifest"},
+    ),
+    "source disagrees with the dataset": (
+        lambda r: edit_manifest(r, lambda d: acq(d).update(source="simulated")),
+        {"source-mismatch"},
     ),
     "interrupted recording": (
         lambda r: edit_manifest(r, lambda d: acq(d).update(status="recording")),
@@ -261,8 +351,8 @@ def test_leftover_and_unlisted_files_are_warnings(dataset: Path) -> None:
     (dataset / "acquisitions/lab-07").mkdir()
     report = validate_dataset(dataset)
     assert [str(p) for p in report.problems] == [
-        "warning acquisitions/lab-07: not in the manifest; `todo repair` adds it from its shards "
-        "[unlisted-acquisition]",
+        "warning acquisitions/lab-07: not in the manifest and holds no frames (it has: nothing); "
+        "remove it once you have looked at it [unlisted-file]",
         "warning acquisitions/garden-01/notes.txt: file not listed in the manifest [unlisted-file]",
         "warning acquisitions/garden-01/part-00000060.parquet.8.tmp: leftover temporary file "
         "(a write was interrupted); `todo repair` sorts it out [leftover-temp]",

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from tests.factories import SPEEDS, synthetic_batch
+from thermal_odometry_cli.dataset import writer as writer_module
 from thermal_odometry_cli.dataset.reader import count_drops, load_frames
 from thermal_odometry_cli.dataset.schema import (
     NO_SEGMENT,
@@ -87,11 +88,42 @@ def test_frames_become_durable_one_unit_at_a_time(tmp_path: Path) -> None:
     assert files == ["shard-0000.parquet"]
 
 
-def test_a_slow_camera_is_made_durable_after_durable_seconds(tmp_path: Path) -> None:
-    config = WriterConfig(durable_frames=8, durable_seconds=1e-9)
+def test_a_slow_camera_is_made_durable_after_durable_seconds(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    clock = [100.0]
+    monkeypatch.setattr(writer_module.time, "monotonic", lambda: clock[0])
+    config = WriterConfig(durable_frames=8, durable_seconds=1.0)
+    batch = synthetic_batch(3)
     with AcquisitionWriter.create(tmp_path, "lab", config=config) as w:
-        w.append(synthetic_batch(1))
-        assert (w.frames_written, w.frames_buffered) == (1, 0)
+        w.append(batch.slice(0, 1))
+        clock[0] += 0.6
+        w.append(batch.slice(1, 2))
+        assert (w.frames_written, w.frames_buffered) == (0, 2)  # oldest is 0.6 s old
+        clock[0] += 0.5
+        w.poll()  # the camera stalled: nothing appended, but the oldest frame is 1.1 s old
+        assert (w.frames_written, w.frames_buffered) == (2, 0)
+        w.append(batch.slice(2, 3))
+        assert (w.frames_written, w.frames_buffered) == (2, 1)
+
+
+def test_multi_shard_acquisitions_read_back_in_order(tmp_path: Path) -> None:
+    batch = synthetic_batch(103)
+    config = WriterConfig(durable_frames=7, shard_frames=20)
+    with AcquisitionWriter.create(tmp_path, "lab", config=config) as w:
+        for start in range(0, 103, 11):
+            w.append(batch.slice(start, start + 11))
+    record = Manifest.read(tmp_path).acquisition("lab-01")
+    # Shards hold whole parts (7 frames, the last 5) up to 20 frames: 14, 14, ..., 7 + 7 + 5.
+    assert [s.frames for s in record.shards] == [14] * 6 + [19]
+    with AcquisitionWriter.create(tmp_path, "garden", config=config) as w:
+        w.append(synthetic_batch(30, seed=3))
+    frames = load_frames(tmp_path, pixels="raw", threads=3)
+    assert frames.pixels is not None
+    np.testing.assert_array_equal(frames.pixels[:103], batch.pixels)
+    np.testing.assert_array_equal(frames.pixels[103:], synthetic_batch(30, seed=3).pixels)
+    np.testing.assert_array_equal(frames.frame_index, np.r_[np.arange(103), np.arange(30)])
+    assert validate_dataset(tmp_path).problems == []
 
 
 def test_an_exception_inside_the_block_still_leaves_a_valid_acquisition(tmp_path: Path) -> None:

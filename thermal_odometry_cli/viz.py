@@ -82,7 +82,7 @@ def view_acquisition(
         fig.colorbar(im, ax=ax, label="degC", fraction=0.035)
         ax.set_axis_off()
         title = ax.set_title("", fontsize=9)
-        writer = PillowWriter(fps=fps or data.fps)
+        writer = PillowWriter(fps=max(1, round(fps or data.fps)))
         with writer.saving(fig, str(out), dpi=80):
             for k in range(len(pix)):
                 im.set_data(pix[k])

@@ -111,7 +111,7 @@ def summarize(root: Path) -> DatasetSummary:
 
 
 def format_speeds(speeds: list[float]) -> str:
-    """``20..200 (10)`` for an evenly spaced set, else the list; ``-`` when empty."""
+    """``20..200 (10)``: lowest..highest (how many distinct); ``-`` when empty."""
     if not speeds:
         return "-"
     if len(speeds) == 1:

@@ -185,7 +185,7 @@ def load_frames(
 
     import pyarrow as pa
 
-    from thermal_odometry_cli.dataset.shards import iter_batches
+    from thermal_odometry_cli.dataset.shards import iter_batches, null_columns
 
     memory_pool = pa.default_memory_pool()
 
@@ -200,6 +200,12 @@ def load_frames(
             n = b.num_rows
             if row + n > end:
                 raise mismatch
+            nulls = null_columns(b)
+            if nulls:
+                raise DatasetError(
+                    f"{path} has null values in {', '.join(nulls)}; "
+                    f"run `todo validate --data {root}`"
+                )
             dst = slice(row, row + n)
             col = b.column
             out.frame_index[dst] = col(0).to_numpy()

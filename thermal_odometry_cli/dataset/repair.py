@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import json
 import logging
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -98,86 +100,155 @@ def repair_dataset(root: Path) -> RepairReport:
             no readable shard to rebuild it from, conflicting files, a writer
             still running).
     """
-    return _repair(Path(root), only=None, locked=frozenset())
+    return _repair(Path(root), only=None, locked=frozenset(), keep_empty=False)
 
 
-def recover_acquisition(root: Path, acquisition_id: str) -> RepairReport:
-    """Repair one acquisition whose writer lock the caller holds (used by resume)."""
-    return _repair(Path(root), only={acquisition_id}, locked=frozenset({acquisition_id}))
+def recover_acquisition(
+    root: Path, acquisition_id: str, *, keep_empty: bool = False
+) -> RepairReport:
+    """Repair one acquisition whose writer lock the caller holds (used by resume).
+
+    Args:
+        keep_empty: Keep it in the manifest even if it holds no frame (so that
+            it can be resumed).
+    """
+    return _repair(
+        Path(root), only={acquisition_id}, locked=frozenset({acquisition_id}), keep_empty=keep_empty
+    )
 
 
-def _repair(root: Path, only: set[str] | None, locked: frozenset[str]) -> RepairReport:
+def _repair(
+    root: Path, only: set[str] | None, locked: frozenset[str], keep_empty: bool
+) -> RepairReport:
     if not root.is_dir():
         raise RepairError(f"cannot repair {root}: no such directory")
     report = RepairReport()
-    for tmp in root.glob(MANIFEST_FILE + ".*.tmp"):
-        tmp.unlink()
-        report.actions.append(f"removed leftover {tmp.name}")
+    # The whole repair holds the manifest lock, so no writer creates or closes an
+    # acquisition (or has a manifest write in flight) meanwhile.
+    with manifest_lock(root):
+        before, manifest = _read_or_recover_manifest(root, report)
+        acq_root = root / ACQUISITIONS_DIR
+        dir_ids = (
+            sorted(p.name for p in acq_root.iterdir() if p.is_dir()) if acq_root.is_dir() else []
+        )
+        listed = {a.id: a for a in manifest.acquisitions} if manifest else {}
+        ids = [a for a in listed if only is None or a in only]
+        ids += [d for d in dir_ids if d not in listed and (only is None or d in only)]
 
-    manifest: Manifest | None
-    try:
-        manifest = Manifest.read(root)
-    except ManifestError as e:
-        manifest = None
-        path = root / MANIFEST_FILE
-        if path.exists():
-            aside = path.with_name(MANIFEST_FILE + CORRUPT_SUFFIX)
-            os.replace(path, aside)
-            report.actions.append(f"moved unreadable manifest aside to {aside.name} ({e})")
-
-    acq_root = root / ACQUISITIONS_DIR
-    dir_ids = sorted(p.name for p in acq_root.iterdir() if p.is_dir()) if acq_root.is_dir() else []
-    listed = {a.id: a for a in manifest.acquisitions} if manifest else {}
-    ids = [a for a in listed if only is None or a in only]
-    ids += [d for d in dir_ids if d not in listed and (only is None or d in only)]
-
-    found: dict[str, list[_Found]] = {}
-    from contextlib import ExitStack
-
-    with ExitStack() as stack:
-        for acq_id in ids:
-            adir = acquisition_dir(root, acq_id)
-            if acq_id not in locked and adir.is_dir():
-                stack.enter_context(_writer_lock(adir))
-            found[acq_id] = _scan(root, acq_id, listed.get(acq_id), report)
-
-        if manifest is None:
-            manifest = _manifest_from_files(root, found)
+        found: dict[str, list[_Found]] = {}
         records: dict[str, AcquisitionRecord | None] = {}
-        superseded: list[Path] = []
-        for acq_id in ids:
-            records[acq_id], dead = _rebuild(
-                root, manifest, acq_id, listed.get(acq_id), found[acq_id], report
-            )
-            superseded += dead
-
-        with manifest_lock(root):
-            # Re-read under the lock: a concurrent writer may have added acquisitions.
+        with contextlib.ExitStack() as stack:
+            for acq_id in ids:
+                adir = acquisition_dir(root, acq_id)
+                if acq_id not in locked and adir.is_dir():
+                    stack.enter_context(_writer_lock(adir))
+                found[acq_id] = _scan(root, acq_id, listed.get(acq_id), report)
+            if manifest is None:
+                if not any(found.values()):
+                    return _nothing_recorded(root, report)
+                manifest = _manifest_from_files(root, found)
+            superseded: list[Path] = []
+            for acq_id in ids:
+                records[acq_id], dead = _rebuild(
+                    root, manifest, acq_id, listed.get(acq_id), found[acq_id], report, keep_empty
+                )
+                superseded += dead
             current = manifest
-            with contextlib.suppress(ManifestError):
-                current = Manifest.read(root)
             for acq_id, rec in records.items():
                 current = (
                     current.without_acquisition(acq_id)
                     if rec is None
                     else current.with_acquisition(rec)
                 )
-            write_manifest(root, current)
-        remove_durably(superseded)
-    # After the writer locks are released (their files removed): drop emptied directories.
-    for acq_id in ids:
-        adir = acquisition_dir(root, acq_id)
-        if records[acq_id] is None and adir.is_dir() and not any(adir.iterdir()):
-            adir.rmdir()
-            report.actions.append(f"removed empty {adir.relative_to(root).as_posix()}")
+            if before is None or current.to_dict() != before.to_dict():
+                if not report.actions:
+                    report.actions.append(_describe_change(before, current))
+                write_manifest(root, current)
+            remove_durably(superseded)
+        # After the writer locks are released (their files removed): drop emptied directories.
+        for acq_id in ids:
+            adir = acquisition_dir(root, acq_id)
+            if records[acq_id] is None and adir.is_dir() and not any(adir.iterdir()):
+                adir.rmdir()
+                report.actions.append(f"removed empty {adir.relative_to(root).as_posix()}")
     report.acquisitions = len(current.acquisitions)
     report.frames = current.total_frames
     return report
 
 
+def _read_or_recover_manifest(
+    root: Path, report: RepairReport
+) -> tuple[Manifest | None, Manifest | None]:
+    """The manifest as found (None if unusable) and the one to repair from.
+
+    A temporary manifest left by a crash is promoted if it is complete and the
+    real one is missing; otherwise it is removed.
+    """
+    path = root / MANIFEST_FILE
+    before: Manifest | None = None
+    try:
+        before = Manifest.read(root)
+    except ManifestError as e:
+        if path.exists():
+            aside = path.with_name(MANIFEST_FILE + CORRUPT_SUFFIX)
+            os.replace(path, aside)
+            report.actions.append(f"moved unreadable manifest aside to {aside.name} ({e})")
+    manifest = before
+    for tmp in sorted(root.glob(MANIFEST_FILE + ".*.tmp")):
+        if not tmp.is_file():
+            continue
+        if manifest is None:
+            try:
+                manifest = Manifest.from_dict(json.loads(tmp.read_text(encoding="utf-8")))
+            except (ManifestError, ValueError, UnicodeDecodeError, RecursionError):
+                pass
+            else:
+                os.replace(tmp, path)
+                report.actions.append(f"kept complete {tmp.name} as {MANIFEST_FILE}")
+                continue
+        tmp.unlink()
+        report.actions.append(f"removed leftover {tmp.name}")
+    fsync_dir(root)
+    return before, manifest
+
+
+def _nothing_recorded(root: Path, report: RepairReport) -> RepairReport:
+    """No manifest and no frame anywhere: a crash before the first manifest was written."""
+    leftovers = [p for p in (root / ACQUISITIONS_DIR).glob("*/*") if p.is_file()]
+    if any(not (p.name == ".writer.lock" or TEMP_RE.match(p.name)) for p in leftovers):
+        raise RepairError(
+            f"cannot repair {root}: there is no readable manifest and no readable shard to "
+            "rebuild it from"
+        )
+    for p in leftovers:
+        p.unlink()
+    for d in [*sorted((root / ACQUISITIONS_DIR).glob("*")), root / ACQUISITIONS_DIR]:
+        if d.is_dir() and not any(d.iterdir()):
+            d.rmdir()
+    report.actions.append(
+        f"no frame was ever written to {root} (a crash before its first manifest): "
+        "removed what was left; record or simulate again"
+    )
+    return report
+
+
+def _describe_change(before: Manifest | None, after: Manifest) -> str:
+    if before is None:
+        return f"rebuilt {MANIFEST_FILE} from the shards"
+    old = {a.id: a for a in before.acquisitions}
+    changed = [
+        f"{a.id} ({old[a.id].frames} -> {a.frames} frames)" if a.id in old else f"{a.id} (new)"
+        for a in after.acquisitions
+        if a.id not in old or old[a.id] != a
+    ]
+    gone = [i for i in old if i not in {a.id for a in after.acquisitions}]
+    what = ", ".join(changed + [f"{i} (dropped)" for i in gone]) or "its layout"
+    return f"rewrote {MANIFEST_FILE} to match the files: {what}"
+
+
 @contextlib.contextmanager
-def _writer_lock(adir: Path):  # type: ignore[no-untyped-def]
-    from thermal_odometry_cli.dataset.writer import LOCK_FILE, AcquisitionWriter
+def _writer_lock(adir: Path) -> Iterator[None]:
+    from thermal_odometry_cli.dataset.writer import AcquisitionWriter, release_lock
     from thermal_odometry_cli.errors import DatasetError
 
     try:
@@ -187,9 +258,7 @@ def _writer_lock(adir: Path):  # type: ignore[no-untyped-def]
     try:
         yield
     finally:
-        f.close()
-        with contextlib.suppress(OSError):
-            (adir / LOCK_FILE).unlink()
+        release_lock(adir, f)
 
 
 def _scan(
@@ -204,6 +273,8 @@ def _scan(
     listed_frames = {Path(s.path).name: s.frames for s in record.shards} if record else {}
     out: list[_Found] = []
     for p in sorted(adir.iterdir()):
+        if not p.is_file():
+            continue  # not ours: validate lists it, repair leaves it alone
         rel = p.relative_to(root).as_posix()
         m = TEMP_RE.match(p.name)
         if m:
@@ -280,6 +351,7 @@ def _rebuild(
     record: AcquisitionRecord | None,
     files: list[_Found],
     report: RepairReport,
+    keep_empty: bool = False,
 ) -> tuple[AcquisitionRecord | None, list[Path]]:
     """The acquisition's new record, and the files to delete once it is written."""
     from thermal_odometry_cli.dataset.writer import WriterConfig, compact, next_shard_seq
@@ -309,6 +381,8 @@ def _rebuild(
                 report.actions.append(f"{s.path} is missing: {s.frames} frames lost")
 
     if not ordered:
+        if record is not None and keep_empty:
+            return replace(record, status="closed", shards=(), frames=0), [p.path for p in dead]
         if record is not None:
             report.actions.append(f"removed {acq_id} from the manifest: it holds no frames")
         return None, [p.path for p in dead]

@@ -228,9 +228,14 @@ class ShardRecord:
     def __post_init__(self) -> None:
         where = f"shard {self.path!r}"
         _require(
-            isinstance(self.path, str) and not self.path.startswith("/") and ".." not in self.path,
+            isinstance(self.path, str)
+            and bool(self.path)
+            and not self.path.startswith("/")
+            and ".." not in self.path.split("/")
+            and "\\" not in self.path
+            and "\x00" not in self.path,
             where,
-            "path must be relative to the dataset root",
+            "path must be relative to the dataset root, with / separators",
         )
         _require(
             _is_int(self.frames) and self.frames > 0, where, "frames must be a positive integer"
@@ -306,6 +311,12 @@ class AcquisitionRecord:
         )
         _require(_is_int(self.index) and self.index >= 1, where, "index must be >= 1")
         _require(
+            self.id == ACQUISITION_ID.format(environment=self.environment, index=self.index),
+            where,
+            f"id must be {{environment}}-{{index:02d}}, i.e. "
+            f"{ACQUISITION_ID.format(environment=self.environment, index=self.index)!r}",
+        )
+        _require(
             self.status in ACQUISITION_STATUSES,
             where,
             f"status must be one of {ACQUISITION_STATUSES}, got {self.status!r}",
@@ -376,6 +387,8 @@ class Manifest:
         simulator: The simulator's parameters and seed, when simulated.
         created_utc: When the dataset was created.
         software: The package and version that created it.
+        extra: Top-level keys this version does not know (written by a newer
+            todo), kept as they are so that rewriting the manifest loses nothing.
     """
 
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -388,11 +401,12 @@ class Manifest:
     simulator: Mapping[str, Any] | None = None
     created_utc: str | None = None
     software: str | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _require(self.format == FORMAT_NAME, "manifest", f"format must be {FORMAT_NAME!r}")
         _require(
-            self.format_version == FORMAT_VERSION,
+            _is_int(self.format_version) and self.format_version == FORMAT_VERSION,
             "manifest",
             f"format_version {self.format_version!r} is not supported "
             f"(this todo reads version {FORMAT_VERSION})",
@@ -408,6 +422,23 @@ class Manifest:
         object.__setattr__(self, "environments", envs)
         object.__setattr__(self, "acquisitions", tuple(self.acquisitions))
         _require(isinstance(self.simulated, bool), "manifest", "simulated must be true or false")
+        _require(
+            isinstance(self.units, Mapping)
+            and all(isinstance(k, str) and isinstance(v, str) for k, v in self.units.items()),
+            "manifest",
+            "units must map column names to strings",
+        )
+        _require(
+            self.simulator is None or isinstance(self.simulator, Mapping),
+            "manifest",
+            "simulator must be an object or null",
+        )
+        for name in ("created_utc", "software"):
+            value = getattr(self, name)
+            _require(
+                value is None or isinstance(value, str), "manifest", f"{name} must be a string"
+            )
+        _require(isinstance(self.extra, Mapping), "manifest", "extra must be an object")
 
     # -- lookups --
 
@@ -462,6 +493,7 @@ class Manifest:
             "units": dict(self.units),
             "environments": list(self.environments),
             "acquisitions": [a.to_dict() for a in self.acquisitions],
+            **{k: v for k, v in self.extra.items() if k not in _MANIFEST_KEYS},
         }
 
     def to_json(self) -> str:
@@ -470,6 +502,8 @@ class Manifest:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Manifest:
         kw = _known(cls, data, "manifest")
+        kw.pop("extra", None)
+        kw["extra"] = {k: v for k, v in data.items() if k not in _MANIFEST_KEYS}
         if "sensor" in kw:
             kw["sensor"] = SensorConfig.from_dict(kw["sensor"])
         acqs = kw.get("acquisitions", [])
@@ -509,7 +543,12 @@ class Manifest:
             data = json.loads(text)
         except json.JSONDecodeError as e:
             raise ManifestError(f"{path} is not valid JSON: {e}") from None
+        except RecursionError:
+            raise ManifestError(f"{path} is nested too deeply to be a manifest") from None
         return cls.from_dict(data)
+
+
+_MANIFEST_KEYS = frozenset(f.name for f in fields(Manifest)) - {"extra"}
 
 
 # --- frames in memory ------------------------------------------------------

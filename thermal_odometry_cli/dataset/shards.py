@@ -125,6 +125,7 @@ def table_to_batch(table: pa.Table) -> FrameBatch:
 
 
 def write_shard(
+    root: Path,
     path: Path,
     table: pa.Table,
     *,
@@ -135,6 +136,7 @@ def write_shard(
     """Atomically write a verified-on-read Parquet file and return its manifest record.
 
     Args:
+        root: The dataset root (the record's path is relative to it).
         path: Final path of the file.
         table: Rows in :data:`FRAME_SCHEMA`, frame indices increasing.
         kind: ``part`` (a durable unit) or ``shard`` (compacted).
@@ -157,7 +159,7 @@ def write_shard(
         frames=table.num_rows,
     )
     return ShardRecord(
-        path="",  # filled in by the caller, who knows the dataset root
+        path=path.relative_to(root).as_posix(),
         frames=table.num_rows,
         first_index=first,
         last_index=last,
@@ -217,18 +219,22 @@ def read_meta(path: Path) -> tuple[ShardMeta, pa.Schema]:
     md = schema.metadata or {}
     try:
         version = int(md[META_VERSION])
-        frames, first, last = json.loads(md[META_RANGE])
+        frames, first, last = (int(v) for v in json.loads(md[META_RANGE]))
         meta = ShardMeta(
             kind=md[META_KIND].decode(),
             acquisition=json.loads(md[META_ACQUISITION]),
             dataset=json.loads(md[META_DATASET]),
-            frames=int(frames),
-            first_index=int(first),
-            last_index=int(last),
+            frames=frames,
+            first_index=first,
+            last_index=last,
         )
-    except (KeyError, ValueError, TypeError) as e:
+        if not (isinstance(meta.acquisition, dict) and isinstance(meta.dataset, dict)):
+            raise TypeError("todo.acquisition and todo.dataset must be JSON objects")
+        if meta.kind not in ("part", "shard"):
+            raise ValueError(f"todo.kind is {meta.kind!r}")
+    except (KeyError, ValueError, TypeError, RecursionError) as e:
         raise ShardError(
-            f"{path} lacks todo's metadata ({e!r}); it was not written by todo"
+            f"{path} lacks valid todo metadata ({e}); it was not written by todo"
         ) from None
     if version != FORMAT_VERSION:
         raise ShardError(f"{path} is format version {version}, expected {FORMAT_VERSION}")
@@ -236,7 +242,23 @@ def read_meta(path: Path) -> tuple[ShardMeta, pa.Schema]:
         raise ShardError(
             f"{path} holds {pf.metadata.num_rows} rows but its metadata says {meta.frames}"
         )
+    if meta.frames == 0:
+        raise ShardError(f"{path} holds no frames")
     return meta, schema
+
+
+NON_NULLABLE = tuple(f.name for f in FRAME_SCHEMA if not f.nullable)
+
+
+def null_columns(data: pa.Table | pa.RecordBatch) -> list[str]:
+    """Columns that hold nulls where the format allows none (pixel values included)."""
+    bad = [c for c in NON_NULLABLE if c in data.column_names and data.column(c).null_count]
+    if "pixels" in data.column_names and "pixels" not in bad:
+        pix = data.column("pixels")
+        chunks = pix.chunks if isinstance(pix, pa.ChunkedArray) else [pix]
+        if any(ch.flatten().null_count or len(ch.flatten()) != len(ch) * PIXELS for ch in chunks):
+            bad.append("pixels")
+    return bad
 
 
 def read_table(path: Path, columns: list[str] | None = None) -> pa.Table:
@@ -279,6 +301,9 @@ def read_verified(path: Path) -> tuple[ShardMeta, pa.Table]:
     """
     meta, _ = read_meta(path)
     table = read_table(path)
+    nulls = null_columns(table)
+    if nulls:
+        raise ShardError(f"{path} has null values in {', '.join(nulls)}")
     idx = table.column("frame_index").to_numpy()
     if len(idx) != meta.frames or (
         len(idx) and (int(idx[0]) != meta.first_index or int(idx[-1]) != meta.last_index)

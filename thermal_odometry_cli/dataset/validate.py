@@ -19,12 +19,15 @@ from thermal_odometry_cli.dataset.files import sha256_file
 from thermal_odometry_cli.dataset.reader import count_drops
 from thermal_odometry_cli.dataset.schema import (
     ACQUISITIONS_DIR,
+    CORRUPT_SUFFIX,
     MANIFEST_FILE,
     MANIFEST_LOCK_FILE,
     NO_SEGMENT,
+    PART_RE,
     PIXEL_MAX_C,
     PIXEL_MIN_C,
     PIXEL_SCALE,
+    SHARD_RE,
     TEMP_RE,
     AcquisitionRecord,
     Manifest,
@@ -149,13 +152,35 @@ def validate_dataset(root: Path, *, show_progress: bool = False) -> ValidationRe
     acq_root = root / ACQUISITIONS_DIR
     if acq_root.is_dir():
         for d in sorted(acq_root.iterdir()):
-            if d.name not in counts:
+            if d.name in counts:
+                continue
+            rel = d.relative_to(root).as_posix()
+            data_files = [p for p in d.iterdir() if PART_RE.match(p.name) or SHARD_RE.match(p.name)]
+            if data_files:
                 report.add(
                     "warning",
                     "unlisted-acquisition",
-                    d.relative_to(root).as_posix(),
+                    rel,
                     "not in the manifest; `todo repair` adds it from its shards",
                 )
+            else:
+                names = ", ".join(sorted(p.name for p in d.iterdir())[:3]) or "nothing"
+                report.add(
+                    "warning",
+                    "unlisted-file",
+                    rel,
+                    f"not in the manifest and holds no frames (it has: {names}); "
+                    "remove it once you have looked at it",
+                )
+    for a in manifest.acquisitions:
+        expected = "simulated" if manifest.simulated else "recorded"
+        if a.source != expected:
+            report.add(
+                "error",
+                "source-mismatch",
+                f"{MANIFEST_FILE}:{a.id}",
+                f"source is {a.source!r} in a dataset of {expected} data",
+            )
     from thermal_odometry_cli.progress import progress
 
     for a in progress(manifest.acquisitions, desc="validate", unit="acq", enabled=show_progress):
@@ -172,7 +197,19 @@ def _check_files_present(root: Path, a: AcquisitionRecord, report: ValidationRep
         rel = p.relative_to(root).as_posix()
         if rel in listed:
             continue
-        if TEMP_RE.match(p.name):
+        if p.name.endswith(CORRUPT_SUFFIX):
+            report.add(
+                "warning",
+                "quarantined-file",
+                rel,
+                "moved aside by `todo repair` because it did not verify; "
+                "delete it once you have looked at it",
+            )
+        elif not p.is_file():
+            report.add(
+                "warning", "unlisted-file", rel, "not a regular file, and not in the manifest"
+            )
+        elif TEMP_RE.match(p.name):
             report.add(
                 "warning",
                 "leftover-temp",
@@ -193,7 +230,7 @@ def _check_files_present(root: Path, a: AcquisitionRecord, report: ValidationRep
 def _check_acquisition(
     root: Path, manifest: Manifest, a: AcquisitionRecord, report: ValidationReport
 ) -> None:
-    from thermal_odometry_cli.dataset.shards import read_meta, read_table
+    from thermal_odometry_cli.dataset.shards import null_columns, read_meta, read_table
 
     where_acq = f"{ACQUISITIONS_DIR}/{a.id}"
     if a.status != "closed":
@@ -213,10 +250,24 @@ def _check_acquisition(
     }
     for s in a.shards:
         path = root / s.path
-        if not path.is_file():
+        if not s.path.startswith(f"{where_acq}/") or "/" in s.path[len(where_acq) + 1 :]:
+            report.add(
+                "error",
+                "shard-outside-acquisition",
+                s.path,
+                f"a shard of {a.id} must lie directly in {where_acq}/",
+            )
+        if not path.exists():
             report.add("error", "missing-shard", s.path, "listed in the manifest but missing")
             continue
-        digest = sha256_file(path)
+        if not path.is_file():
+            report.add("error", "not-a-file", s.path, "listed as a shard but is not a regular file")
+            continue
+        try:
+            digest = sha256_file(path)
+        except OSError as e:
+            report.add("error", "unreadable", s.path, f"cannot be read: {e.strerror or e}")
+            continue
         if digest != s.sha256:
             report.add(
                 "error",
@@ -240,6 +291,10 @@ def _check_acquisition(
                 s.path,
                 f"holds {table.num_rows} frames, the manifest says {s.frames}",
             )
+        nulls = null_columns(table)
+        if nulls:
+            report.add("error", "null-values", s.path, f"null values in {', '.join(nulls)}")
+            continue
         if meta.acquisition.get("id") != a.id:
             report.add(
                 "error",
@@ -269,14 +324,6 @@ def _check_acquisition(
         for k in columns:
             col = table.column(k)
             columns[k].append((col.fill_null(NO_SEGMENT) if k == "segment_id" else col).to_numpy())
-    listed_total = sum(s.frames for s in a.shards)
-    if listed_total != a.frames:
-        report.add(
-            "error",
-            "frame-count",
-            where_acq,
-            f"manifest says {a.frames} frames, its shards list {listed_total}",
-        )
     if not columns["frame_index"]:
         return
     cat = {k: np.concatenate(v) for k, v in columns.items()}
@@ -295,6 +342,7 @@ def _check_acquisition(
 def _shard_error_code(message: str) -> str:
     for pattern, code in (
         ("is empty", "empty-file"),
+        ("holds no frames", "empty-shard"),
         ("truncated", "truncated-file"),
         ("not a Parquet file", "not-parquet"),
         ("wrong schema", "wrong-schema"),

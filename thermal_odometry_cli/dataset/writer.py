@@ -77,7 +77,8 @@ class WriterConfig:
         durable_frames: Frames per part file: the most a crash can lose.
         durable_seconds: Write a part once its oldest frame is this old, even if
             fewer than ``durable_frames`` frames arrived (a slow camera).
-        shard_frames: Most frames in one compacted shard.
+        shard_frames: Most frames in one compacted shard (whole parts only, so a
+            shard may be smaller).
     """
 
     durable_frames: int = 8
@@ -118,10 +119,6 @@ def dataset_header(manifest: Manifest) -> dict[str, Any]:
     return d
 
 
-def shard_record(root: Path, path: Path, rec: ShardRecord) -> ShardRecord:
-    return replace(rec, path=path.relative_to(root).as_posix())
-
-
 def compact(
     root: Path,
     record: AcquisitionRecord,
@@ -145,23 +142,40 @@ def compact(
 
     if not parts:
         return []
-    tables = [read_verified(p)[1] for p in sorted(parts)]
-    table = pa.concat_tables(tables).replace_schema_metadata(None)
+    # Whole parts only: a part never straddles two shards, so after a crash during
+    # compaction every part is either inside a finished shard or in none.
+    groups: list[list[pa.Table]] = []
+    size = 0
+    for p in sorted(parts):
+        table = read_verified(p)[1].replace_schema_metadata(None)
+        if not groups or size + table.num_rows > shard_frames:
+            groups.append([])
+            size = 0
+        groups[-1].append(table)
+        size += table.num_rows
     out = []
     adir = acquisition_dir(root, record.id)
-    for k, start in enumerate(range(0, table.num_rows, shard_frames)):
+    for k, group in enumerate(groups):
         path = adir / SHARD_FILE.format(seq=first_seq + k)
         if path.exists():
             raise DatasetError(f"{path} exists already, not overwriting")
         rec = write_shard(
+            root,
             path,
-            table.slice(start, shard_frames),
+            pa.concat_tables(group),
             kind="shard",
             acquisition=acquisition_header(record),
             dataset=dataset_header(manifest),
         )
-        out.append(shard_record(root, path, rec))
+        out.append(rec)
     return out
+
+
+def release_lock(adir: Path, lock_file: BinaryIO) -> None:
+    """Remove the writer lock file, then let go of the lock (in that order, see ``_lock``)."""
+    with contextlib.suppress(OSError):
+        os.unlink(adir / LOCK_FILE)
+    lock_file.close()
 
 
 def next_shard_seq(adir: Path) -> int:
@@ -261,9 +275,16 @@ class AcquisitionWriter:
                     f"{', '.join(manifest.environments)}"
                 )
             index = manifest.next_index(environment)
-            acq_id = acquisition_id or ACQUISITION_ID.format(environment=environment, index=index)
             if acquisition_id is not None:
-                index = int(acq_id.rsplit("-", 1)[-1]) if "-" in acq_id else index
+                prefix, _, number = acquisition_id.rpartition("-")
+                if prefix != environment or not number.isdigit():
+                    raise DatasetMismatchError(
+                        f"acquisition id {acquisition_id!r} does not name environment "
+                        f"{environment!r}: ids are {{environment}}-{{index:02d}}, e.g. "
+                        f"{ACQUISITION_ID.format(environment=environment, index=index)}"
+                    )
+                index = int(number)
+            acq_id = ACQUISITION_ID.format(environment=environment, index=index)
             if any(a.id == acq_id for a in manifest.acquisitions):
                 raise AcquisitionExistsError(
                     f"acquisition {acq_id} exists already in {root}, not overwriting "
@@ -286,11 +307,13 @@ class AcquisitionWriter:
                 started_utc=started_utc or datetime.now(UTC).isoformat(timespec="seconds"),
                 source="simulated" if manifest.simulated else "recorded",
             )
+            # The manifest first: from here on a crash leaves a dataset that lists the
+            # acquisition as `recording`, which `todo repair` knows how to finish.
+            manifest = manifest.with_acquisition(record)
+            write_manifest(root, manifest)
             adir.mkdir(parents=True, exist_ok=True)
             fsync_dir(adir.parent)
             lock = cls._lock(adir)
-            manifest = manifest.with_acquisition(record)
-            write_manifest(root, manifest)
         return cls(root, record, manifest, config, next_index=0, next_seq=0, lock_file=lock)
 
     @classmethod
@@ -325,7 +348,7 @@ class AcquisitionWriter:
         lock = cls._lock(adir)
         try:
             if record.status == "recording":
-                recover_acquisition(root, acquisition_id)
+                recover_acquisition(root, acquisition_id, keep_empty=True)
             with manifest_lock(root):
                 manifest = Manifest.read(root)
                 record = replace(manifest.acquisition(acquisition_id), status="recording")
@@ -393,8 +416,17 @@ class AcquisitionWriter:
 
     @staticmethod
     def _lock(adir: Path) -> BinaryIO:
-        f = open(adir / LOCK_FILE, "a+b")  # noqa: SIM115 - held for the writer's lifetime
-        if fcntl is not None:
+        """Take the acquisition's writer lock (without waiting), or say who holds it.
+
+        The lock file is removed by its holder when done (see :func:`release_lock`),
+        so after locking we check that the file we locked is still the one on disk;
+        if its holder removed it in between, we lock the new one.
+        """
+        path = adir / LOCK_FILE
+        while True:
+            f = open(path, "a+b")  # noqa: SIM115 - held for the writer's lifetime
+            if fcntl is None:
+                return f
             try:
                 fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -402,7 +434,12 @@ class AcquisitionWriter:
                 raise DatasetError(
                     f"{adir} is being written by another process; wait for it to finish"
                 ) from None
-        return f
+            try:
+                if os.fstat(f.fileno()).st_ino == os.stat(path).st_ino:
+                    return f
+            except FileNotFoundError:
+                pass
+            f.close()
 
     # -- writing --
 
@@ -452,8 +489,7 @@ class AcquisitionWriter:
         unit = self.config.durable_frames
         while self._buffered >= unit:
             self._write_part(unit)
-        if self._buffered and time.monotonic() - self._buffer_since >= self.config.durable_seconds:
-            self.flush()
+        self.poll()
 
     def append_frame(
         self,
@@ -484,6 +520,16 @@ class AcquisitionWriter:
         if self._buffered:
             self._write_part(self._buffered)
 
+    def poll(self) -> None:
+        """Flush if the oldest buffered frame is ``durable_seconds`` old.
+
+        :meth:`append` checks this itself; a recorder whose camera has stalled
+        calls it from its loop so that frames already received still become
+        durable on time.
+        """
+        if self._buffered and time.monotonic() - self._buffer_since >= self.config.durable_seconds:
+            self.flush()
+
     def _take(self, n: int) -> FrameBatch:
         joined = FrameBatch.concat(self._buffer) if len(self._buffer) > 1 else self._buffer[0]
         head, rest = joined.slice(0, n), joined.slice(n, len(joined))
@@ -499,6 +545,7 @@ class AcquisitionWriter:
         assert batch.frame_index is not None
         path = self.dir / PART_FILE.format(first_index=int(batch.frame_index[0]))
         write_shard(
+            self.root,
             path,
             batch_to_table(batch, self.record.id, self.record.environment),
             kind="part",
@@ -543,9 +590,7 @@ class AcquisitionWriter:
             self._parts = []
         finally:
             self._closed = True
-            self._lock_file.close()
-            with contextlib.suppress(OSError):
-                os.unlink(self.dir / LOCK_FILE)
+            release_lock(self.dir, self._lock_file)
         return self.record
 
     def __enter__(self) -> AcquisitionWriter:
