@@ -321,6 +321,7 @@ def _scan(
                 meta.dataset,
             )
         )
+    fsync_dir(adir)  # the renames and removals above, made durable
     return out
 
 
