@@ -84,7 +84,7 @@ def turning(speed: float, heading0: float = 100.0):  # type: ignore[no-untyped-d
 def test_static_camera_noise_matches_the_datasheet(lens: str, refresh: float) -> None:
     world = build_world("lab", 1, 2)
     params = SensorParams(lens=lens, refresh_hz=refresh)
-    cam = Camera(params, world, sensor_seed=3, rng=np.random.default_rng(4))
+    cam = Camera(params, world, sensor_seed=3, noise_seed=4)
     t = np.arange(600) / params.fps
     pixels, _ = cam.frames(t, lambda t: np.full_like(t, 45.0))
     std = (pixels / 100).std(axis=0)
@@ -99,7 +99,7 @@ def test_static_camera_noise_matches_the_datasheet(lens: str, refresh: float) ->
 @pytest.mark.parametrize("speed", [40.0, 120.0, -200.0])
 def test_image_shift_between_frames_is_speed_over_fps_over_pitch(speed: float) -> None:
     params = quiet_sensor()
-    cam = Camera(params, striped_world(), sensor_seed=0, rng=np.random.default_rng(0))
+    cam = Camera(params, striped_world(), sensor_seed=0, noise_seed=0)
     t = np.arange(6) / params.fps
     pixels, _ = cam.frames(t, turning(speed))
     expected = speed / params.fps / (params.fov_deg[0] / 32)
@@ -122,7 +122,7 @@ def test_chess_subpages_are_displaced_at_200_and_agree_at_low_speed() -> None:
         (200.0, 200.0 / params.refresh_hz * 32 / params.fov_deg[0]),
         (20.0, None),
     ):
-        cam = Camera(params, striped_world(1), sensor_seed=0, rng=np.random.default_rng(0))
+        cam = Camera(params, striped_world(1), sensor_seed=0, noise_seed=0)
         pixels, _ = cam.frames(np.arange(4) / params.fps, turning(speed))
         found = []
         for frame in pixels / 100:
@@ -144,7 +144,7 @@ def test_interleaved_readout_has_no_chess_offset_between_columns() -> None:
 def test_quantised_to_centi_degrees_and_clamped_to_the_sensor_range() -> None:
     pano = np.full((EL_CELLS, AZ_CELLS), 400.0, np.float32)
     pano[:, : AZ_CELLS // 2] = -60.0
-    cam = Camera(quiet_sensor(), World(pano), sensor_seed=0, rng=np.random.default_rng(0))
+    cam = Camera(quiet_sensor(), World(pano), sensor_seed=0, noise_seed=0)
     # Looking at 180 deg: the left half of the image sees 400 degC, the right half -60.
     pixels, _ = cam.frames(np.arange(2) / 8.0, lambda t: np.full_like(t, 180.0))
     assert pixels.dtype == np.int16
@@ -168,7 +168,7 @@ def test_frames_pass_through_the_boards_bytes() -> None:
 
 def test_sensor_temperature_warms_up_then_wanders_slowly() -> None:
     world = build_world("dining", 1, 2)
-    cam = Camera(SensorParams(), world, sensor_seed=0, rng=np.random.default_rng(0))
+    cam = Camera(SensorParams(), world, sensor_seed=0, noise_seed=0)
     _, ta = cam.frames(np.arange(8 * 600) / 8.0, lambda t: np.full_like(t, 0.0))
     ta_c = ta / 100
     assert ta_c[0] < ta_c[-1]  # warming up after power-on

@@ -78,6 +78,8 @@ class SweepPlan:
         rest_s: Time at rest at the first limit before the first pass.
         filler_passes: Extra passes at the last speed, appended at the end
             (used to fill an exact recording length; the recording may cut them).
+        explicit_steps: (speed, passes) pairs to run instead of deriving them
+            from ``dwell_s`` (what the servo controller receives as PLAN lines).
     """
 
     speeds_dps: tuple[float, ...]
@@ -86,6 +88,7 @@ class SweepPlan:
     accel_dps2: float = 1500.0
     rest_s: float = 0.5
     filler_passes: int = 0
+    explicit_steps: tuple[tuple[float, int], ...] | None = None
     passes: tuple[Pass, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -111,15 +114,20 @@ class SweepPlan:
         """Passes made at ``speed``: as many as fit the dwell, at least two (both ways)."""
         return max(2, int(self.dwell_s // self.pass_time(speed)))
 
+    def steps(self) -> list[tuple[float, int]]:
+        """The (speed, passes) pairs in order, filler passes included."""
+        if self.explicit_steps is not None:
+            return [(float(v), int(n)) for v, n in self.explicit_steps]
+        out = [(v, self.passes_at(v)) for v in self.speeds_dps]
+        if self.filler_passes and self.speeds_dps:
+            out.append((self.speeds_dps[-1], self.filler_passes))
+        return out
+
     def _build(self) -> list[Pass]:
         lo, hi = self.limits_deg
         t, at = self.rest_s, lo
         out = []
-        counts = [self.passes_at(v) for v in self.speeds_dps]
-        schedule = [(v, n) for v, n in zip(self.speeds_dps, counts, strict=True)]
-        if self.filler_passes and self.speeds_dps:
-            schedule.append((self.speeds_dps[-1], self.filler_passes))
-        for v, n in schedule:
+        for v, n in self.steps():
             for _ in range(n):
                 to = hi if at == lo else lo
                 sign = 1.0 if to > at else -1.0
@@ -198,3 +206,49 @@ class SweepPlan:
         last = speeds_dps[-1]
         filler = math.ceil(max(0.0, duration_s - base.duration_s) / base.pass_time(last)) + 1
         return plan(lo, filler)
+
+
+PHASE_CODES = "IACD"  # idle, accelerating, constant, decelerating: indices into this string
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controller commands at some times (arrays of the same shape).
+
+    Attributes:
+        angle_deg: Commanded angle.
+        speed_dps: Commanded signed speed.
+        phase: Index into :data:`PHASE_CODES`.
+        pass_no: Pass number, -1 before the first.
+    """
+
+    angle_deg: np.ndarray
+    speed_dps: np.ndarray
+    phase: np.ndarray
+    pass_no: np.ndarray
+
+
+def command(plan: SweepPlan, t: np.ndarray) -> Command:
+    """The plan's commanded angle, speed, phase and pass at times ``t`` (s from RUN)."""
+    t = np.asarray(t, dtype=np.float64)
+    angle = plan.angle(t)
+    passes = plan.passes
+    if not passes:
+        z = np.zeros(t.shape)
+        return Command(angle, z, z.astype(np.int8), np.full(t.shape, -1, np.int32))
+    starts = np.array([p.t_start for p in passes])
+    k = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(passes) - 1)
+    table = np.array([(p.t_start, p.t_cruise, p.t_decel, p.t_end, p.speed_dps) for p in passes])
+    t0, tc, td, te, v = table[k].T
+    inside = (t >= t0) & (t < te)
+    accel = inside & (t < tc)
+    const = inside & (t >= tc) & (t < td)
+    decel = inside & (t >= td)
+    speed = np.where(
+        accel,
+        v * (t - t0) / np.maximum(tc - t0, 1e-9),
+        np.where(const, v, np.where(decel, v * (te - t) / np.maximum(te - td, 1e-9), 0.0)),
+    )
+    phase = np.where(accel, 1, np.where(const, 2, np.where(decel, 3, 0))).astype(np.int8)
+    pass_no = np.where(t < starts[0], -1, k).astype(np.int32)
+    return Command(angle, speed, phase, pass_no)

@@ -6,12 +6,10 @@ frames go through the GY-MCU90640 codec (the board's exact bytes and back) and
 into the dataset through the crash-safe writer, labelled from the servo's
 true motion:
 
-- ``speed_dps``: the servo's mean angular velocity over the frame's exposure
-  (both subpages), i.e. centred on mid-exposure. The instantaneous velocity
-  carries the servo's 50 Hz update ripple, which no frame can resolve.
-- ``angle_deg``: the servo angle at mid-exposure.
-- ``segment_id``: the pass whose constant-speed phase holds the whole
-  exposure, after the servo has settled; -1 during acceleration and reversal.
+labelled by the same labeller a recording uses (``rig/labels.py``), from the
+status stream the servo controller would send for the plan: commanded speed
+in constant-speed segments (after the servo has settled), the lagged
+commanded motion elsewhere; the servo's true motion only drives the images.
 
 Presets: ``paper`` reproduces Table 1 of the paper exactly (51,561 frames),
 ``demo`` is sized for ``todo demo``, ``tiny`` for tests.
@@ -32,7 +30,6 @@ from thermal_odometry_cli.dataset.files import update_manifest
 from thermal_odometry_cli.dataset.schema import (
     ENVIRONMENTS,
     MANIFEST_FILE,
-    NO_SEGMENT,
     FrameBatch,
     Manifest,
     SensorConfig,
@@ -40,6 +37,7 @@ from thermal_odometry_cli.dataset.schema import (
 from thermal_odometry_cli.dataset.writer import AcquisitionWriter, WriterConfig
 from thermal_odometry_cli.errors import AcquisitionExistsError, ThermalOdometryError
 from thermal_odometry_cli.rig.camera import decode_frames, encode_frames
+from thermal_odometry_cli.rig.labels import Latency, label_frames, plan_status
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
 from thermal_odometry_cli.sim.scene import build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams
@@ -173,9 +171,12 @@ class AcquisitionSim:
             self.trace = simulate_servo(self.plan, config.servo, frames / self.fps + 1.0)
         except ThermalOdometryError as e:
             raise SimulationError(f"{environment}-{index:02d}: {e}") from None
-        self.rng = np.random.default_rng(_seed(config.seed, 3, env_code, index))
+        self.rng = np.random.default_rng(_seed(config.seed, 5, env_code, index))  # host jitter
         self.camera = Camera(
-            config.sensor, self.world, sensor_seed=_seed(config.seed, 4), rng=self.rng
+            config.sensor,
+            self.world,
+            sensor_seed=_seed(config.seed, 4),
+            noise_seed=_seed(config.seed, 3, env_code, index),
         )
         self.started = EPOCH + timedelta(days=7 * env_code + index, hours=self.world.params["hour"])
 
@@ -185,29 +186,30 @@ class AcquisitionSim:
 
     def chunks(self) -> Iterator[FrameBatch]:
         """The frames, labelled, in chunks of :data:`CHUNK_FRAMES`."""
-        s, passes = self.config.sensor, self.plan.passes
-        seg_lo = np.array([p.t_cruise for p in passes]) + self.config.servo.settle_s
-        seg_hi = np.array([p.t_decel for p in passes])
+        s = self.config.sensor
         period = 1.0 / self.fps
+        status = plan_status(self.plan, self.frames * period + 1.0)
+        latency = Latency(
+            transfer_s=s.transfer_s,
+            lag_s=self.config.servo.lag_s,
+            settle_s=self.config.servo.settle_s,
+        )
         epoch_ns = int(self.started.timestamp() * 1e9)
         for start in range(0, self.frames, CHUNK_FRAMES):
             k = np.arange(start, min(start + CHUNK_FRAMES, self.frames))
             t0 = k * period
-            pixels, ta = self.camera.frames(t0, self.trace.angle)
+            pixels, ta = self.camera.frames(t0, self.trace.angle, k)
             pixels, ta = decode_frames(encode_frames(pixels, ta))  # the board's bytes, and back
-            a0, a_mid = self.trace.angle(t0), self.trace.angle(t0 + period / 2)
-            a1 = self.trace.angle(t0 + period)
-            j = np.clip(np.searchsorted(seg_lo, t0, side="right") - 1, 0, len(passes) - 1)
-            in_seg = (t0 >= seg_lo[j]) & (t0 + period <= seg_hi[j])
+            labels = label_frames(status, t0, period, latency)
             jitter = self.rng.uniform(0, s.latency_jitter_s, len(k))
             arrival = t0 + period + s.transfer_s + jitter
             yield FrameBatch(
                 pixels=pixels,
                 timestamp_ns=epoch_ns + np.rint(arrival * 1e9).astype(np.int64),
                 sensor_temp=ta,
-                speed_dps=((a1 - a0) / period).astype(np.float32),
-                angle_deg=a_mid.astype(np.float32),
-                segment_id=np.where(in_seg, j, NO_SEGMENT).astype(np.int32),
+                speed_dps=labels.speed_dps,
+                angle_deg=labels.angle_deg,
+                segment_id=labels.segment_id,
                 frame_index=k.astype(np.int64),
             )
 

@@ -153,15 +153,18 @@ class Camera:
         params: Sensor settings.
         world: What it looks at.
         sensor_seed: Fixes this physical sensor's fixed-pattern offsets.
-        rng: Draws the temporal noise and Ta's wandering.
+        noise_seed: Fixes the temporal noise and Ta's wandering. Each frame's
+            draws are keyed by its frame number, so a frame comes out the same
+            whether it is rendered alone (the emulated camera) or in a batch
+            (``todo simulate``).
     """
 
     def __init__(
-        self, params: SensorParams, world: World, sensor_seed: int, rng: np.random.Generator
+        self, params: SensorParams, world: World, sensor_seed: int, noise_seed: int
     ) -> None:
         self.params = params
         self.world = world
-        self.rng = rng
+        self.noise_seed = noise_seed
         self.col_az, self.row_el = pixel_offsets_deg(params)
         self.mask1 = subpage_mask(params.reading_pattern)
         self.gain = noise_gain(params.corner_noise_gain)
@@ -170,6 +173,7 @@ class Camera:
         )
         self._rows, self._cum = self._tables(world.panorama)
         self._walk = 0.0  # Ta's random walk so far (frames are rendered in chunks)
+        self._next = 0  # the next frame number, when none are given
 
     def _tables(self, pano: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per pixel row: the scene averaged over the row's footprint, and its running integral."""
@@ -258,13 +262,21 @@ class Camera:
             values += cover * m.temp_c
 
     def frames(
-        self, t_start: np.ndarray, heading_at: Callable[[np.ndarray], np.ndarray]
+        self,
+        t_start: np.ndarray,
+        heading_at: Callable[[np.ndarray], np.ndarray],
+        numbers: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render frames whose first subpage starts at ``t_start`` (s since power-on).
+
+        Frames must be rendered in order of their numbers (Ta wanders from one
+        to the next).
 
         Args:
             t_start: (n,) start of each frame's first subpage.
             heading_at: The camera's heading (deg) at any times.
+            numbers: (n,) frame numbers keying the noise; default 0, 1, 2, ...
+                continuing from the last call.
 
         Returns:
             pixels (n, 24, 32) int16 centi-degC as the sensor reports them, and
@@ -279,18 +291,23 @@ class Camera:
             self._movers(v, t_start + (s + 0.5) * ts, h[s], h[s + 1])
             sub.append(v)
         temps = np.where(self.mask1[None], sub[1], sub[0])
-        ta = self._ta(t_start + 2 * ts)
+        if numbers is None:
+            numbers = self._next + np.arange(len(t_start))
+        self._next = int(numbers[-1]) + 1 if len(numbers) else self._next
+        draws = [np.random.default_rng([self.noise_seed, int(k)]) for k in numbers]
+        ta = self._ta(t_start + 2 * ts, np.array([g.standard_normal() for g in draws]))
         settled = self.world.ambient_c + p.ta_self_heating_c
         temps += self.fixed[None] + p.ta_leak * (ta - settled)[:, None, None]
         if p.noise_rms_c > 0:
-            temps += self.rng.standard_normal(temps.shape) * (p.noise_rms_c * self.gain)[None]
+            noise = np.stack([g.standard_normal((ROWS, COLS)) for g in draws])
+            temps += noise * (p.noise_rms_c * self.gain)[None]
         pixels = np.clip(np.rint(temps * 100), PIXEL_MIN_C * 100, PIXEL_MAX_C * 100)
         return pixels.astype(np.int16), np.rint(ta * 100).astype(np.int16)
 
-    def _ta(self, t: np.ndarray) -> np.ndarray:
+    def _ta(self, t: np.ndarray, draws: np.ndarray) -> np.ndarray:
         p = self.params
-        warm = p.ta_self_heating_c * (1.0 - 0.6 * np.exp(-t / p.ta_settle_s))
-        steps = self.rng.standard_normal(len(t)) * p.ta_wander_c * math.sqrt(1 / p.fps / 60)
+        warm = p.ta_self_heating_c * (1.0 - 0.6 * np.exp(-np.maximum(t, 0.0) / p.ta_settle_s))
+        steps = draws * p.ta_wander_c * math.sqrt(1 / p.fps / 60)
         walk = self._walk + np.cumsum(steps)
         if len(walk):
             self._walk = float(walk[-1])
