@@ -11,6 +11,7 @@ import click
 from thermal_odometry_cli import __version__
 from thermal_odometry_cli.cli.common import TodoGroup, configure_logging
 from thermal_odometry_cli.cli.dataset import info, repair, validate
+from thermal_odometry_cli.cli.rig import record, rig
 from thermal_odometry_cli.cli.simulate import simulate, view
 
 
@@ -46,6 +47,8 @@ cli.add_command(validate)
 cli.add_command(repair)
 cli.add_command(simulate)
 cli.add_command(view)
+cli.add_command(rig)
+cli.add_command(record)
 
 
 def main() -> None:

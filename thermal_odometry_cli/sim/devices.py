@@ -44,7 +44,7 @@ from thermal_odometry_cli.rig.servo import (
     format_line,
     parse_line,
 )
-from thermal_odometry_cli.rig.sweep import SweepError, SweepPlan
+from thermal_odometry_cli.rig.sweep import PHASE_CODES, SweepError, SweepPlan, command
 from thermal_odometry_cli.sim.scene import build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams
 from thermal_odometry_cli.sim.servo import ServoParams, ServoTrace, simulate_servo
@@ -308,18 +308,14 @@ class EmulatedRig:
             return Status(ms, angle, -HOME_SPEED_DPS if moving else 0.0, "A" if moving else "I", -1)
         if run_at is None or plan is None or v < run_at:
             return Status(ms, rest, 0.0, "I", -1)
-        tau = v - run_at
-        angle = float(plan.angle(np.array([tau]))[0])
-        for k, p in enumerate(plan.passes):
-            if p.t_start <= tau < p.t_end:
-                if tau < p.t_cruise:
-                    frac = (tau - p.t_start) / max(p.t_cruise - p.t_start, 1e-9)
-                    return Status(ms, angle, p.speed_dps * frac, "A", k)
-                if tau < p.t_decel:
-                    return Status(ms, angle, p.speed_dps, "C", k)
-                frac = (p.t_end - tau) / max(p.t_end - p.t_decel, 1e-9)
-                return Status(ms, angle, p.speed_dps * frac, "D", k)
-        return Status(ms, angle, 0.0, "I", len(plan.passes) - 1 if tau >= plan.duration_s else -1)
+        c = command(plan, np.array([v - run_at]))
+        return Status(
+            ms,
+            float(c.angle_deg[0]),
+            float(c.speed_dps[0]),
+            PHASE_CODES[int(c.phase[0])],
+            int(c.pass_no[0]),
+        )
 
     # -- the camera --
 

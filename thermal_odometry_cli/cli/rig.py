@@ -1,0 +1,388 @@
+"""``todo rig ...`` and ``todo record``: the camera, the servo, and recording with both."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import click
+
+from thermal_odometry_cli.cli.common import (
+    TodoGroup,
+    data_option,
+    echo_json,
+    is_quiet,
+    json_option,
+    quiet_option,
+)
+
+
+@click.group(cls=TodoGroup)
+def rig() -> None:
+    """Find, check and drive the camera and the servo controller.
+
+    \b
+    Examples:
+      todo rig ports
+      todo rig sim --env garden --speedup 4
+      todo rig check --camera /dev/ttyUSB0 --servo /dev/ttyACM0
+    """
+
+
+@rig.command()
+@click.argument("extra", nargs=-1)
+@click.option("--no-probe", is_flag=True, help="List only; do not talk to the ports.")
+@json_option
+def ports(extra: tuple[str, ...], no_probe: bool, as_json: bool) -> None:
+    """List serial ports and what each looks like (camera, servo, unknown).
+
+    Each port is probed: the servo controller's HELLO handshake, then GY-MCU90640
+    frames at 460800, 115200 and 9600 baud. Extra paths (a pty, a symlink) can be
+    given.
+
+    \b
+    Examples:
+      todo rig ports
+      todo rig ports /tmp/todo-rig-abc/camera --json
+    """
+    from thermal_odometry_cli.rig.ports import list_ports
+
+    found = list_ports(list(extra), probe_ports=not no_probe)
+    if as_json:
+        echo_json([p.__dict__ for p in found])
+        return
+    if not found:
+        click.echo("no serial ports found (is the rig plugged in? try `todo rig sim`)")
+    for p in found:
+        click.echo(f"{p.device}  {p.kind:7s}  {p.detail}  ({p.description})")
+
+
+@rig.command()
+@click.option("--camera", "camera_port", required=True, help="The camera's port.")
+@click.option("--baud", type=int, default=None, help="Baud rate (default: detect).")
+@click.option("--frames", type=click.IntRange(min=1), default=40, show_default=True)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Save them (.parquet).",
+)
+@json_option
+def capture(
+    camera_port: str, baud: int | None, frames: int, out: Path | None, as_json: bool
+) -> None:
+    """Read frames from the camera alone: fps, checksum errors, resyncs.
+
+    With --out the frames are saved as one Parquet file in the dataset's row
+    format (no labels: speed 0, no segment).
+
+    \b
+    Examples:
+      todo rig capture --camera /dev/ttyUSB0 --frames 80
+      todo rig capture --camera /dev/ttyUSB0 --out still.parquet --json
+    """
+    import numpy as np
+
+    from thermal_odometry_cli.rig.camera import GYCamera
+
+    with GYCamera(camera_port, baud) as cam:
+        t = time.monotonic()
+        got = cam.frames(frames)
+        dt = time.monotonic() - t
+        st = cam.parser.stats
+        result = {
+            "port": camera_port,
+            "baud": cam.baud,
+            "frames": len(got),
+            "fps": round((len(got) - 1) / dt, 2) if len(got) > 1 and dt > 0 else None,
+            "bad_checksums": st.bad_checksums,
+            "resyncs": st.resyncs,
+            "skipped_bytes": st.skipped_bytes,
+            "mean_c": round(float(np.mean([f.pixels for f in got])) / 100, 2),
+        }
+    if out is not None:
+        _save_capture(out, got)
+        result["out"] = str(out)
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(
+            f"{result['frames']} frames from {camera_port} at {result['baud']} baud: "
+            f"{result['fps']} fps, {st.bad_checksums} bad checksums, {st.resyncs} resyncs, "
+            f"mean {result['mean_c']} degC" + (f"; saved to {out}" if out else "")
+        )
+
+
+def _save_capture(out: Path, frames: list) -> None:  # type: ignore[type-arg]
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from thermal_odometry_cli.dataset.schema import FrameBatch
+    from thermal_odometry_cli.dataset.shards import WRITE_OPTIONS, batch_to_table
+
+    n = len(frames)
+    batch = FrameBatch(
+        pixels=np.stack([f.pixels for f in frames]),
+        timestamp_ns=np.array([f.host_ns for f in frames]),
+        sensor_temp=np.array([f.ta for f in frames]),
+        speed_dps=np.zeros(n),
+        angle_deg=np.zeros(n),
+        segment_id=np.full(n, -1),
+        frame_index=np.arange(n),
+    )
+    pq.write_table(batch_to_table(batch, "capture-01", "capture"), out, **WRITE_OPTIONS)
+
+
+@rig.command()
+@click.option("--camera", "camera_port", required=True, help="The camera's port.")
+@click.option("--servo", "servo_port", required=True, help="The servo controller's port.")
+@json_option
+def check(camera_port: str, servo_port: str, as_json: bool) -> None:
+    """Check both devices: versions, one frame, one small move.
+
+    \b
+    Examples:
+      todo rig check --camera /dev/ttyUSB0 --servo /dev/ttyACM0
+    """
+    from thermal_odometry_cli.rig.camera import GYCamera
+    from thermal_odometry_cli.rig.servo import ServoController
+
+    with ServoController(servo_port) as servo, GYCamera(camera_port, None) as cam:
+        frame = cam.frames(1)[0]
+        assert servo.info is not None
+        servo.limits(0, 30, 1000)
+        servo.home()
+        servo.plan(20, 1)
+        servo.run()
+        deadline = time.monotonic() + 10
+        moved = 0.0
+        while time.monotonic() < deadline:
+            got = servo.poll()
+            if got:
+                moved = max(moved, max(s.angle_deg for s in got))
+                if got[-1].phase == "I" and got[-1].pass_no >= 0:
+                    break
+            time.sleep(0.01)
+        servo.home()
+    mean_c = round(float(frame.pixels.mean()) / 100, 2)
+    result = {
+        "camera": {
+            "port": camera_port,
+            "baud": cam.baud,
+            "mean_c": round(float(frame.pixels.mean()) / 100, 2),
+            "ta_c": frame.ta / 100,
+        },
+        "servo": {
+            "port": servo_port,
+            "firmware": servo.info.firmware,
+            "protocol": servo.info.protocol,
+            "moved_deg": round(moved, 2),
+        },
+    }
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(
+            f"camera: {camera_port}, GY-MCU90640 at {cam.baud} baud, one frame: "
+            f"mean {mean_c} degC, Ta {frame.ta / 100:g} degC"
+        )
+        click.echo(
+            f"servo:  {servo_port}, todo servo firmware {servo.info.firmware} "
+            f"(protocol {servo.info.protocol}), moved {moved:.1f} deg and back"
+        )
+
+
+@rig.command()
+@click.option(
+    "--env",
+    "environment",
+    type=click.Choice(["lab", "dining", "kitchen", "garden"]),
+    default="garden",
+    show_default=True,
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--index",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Which acquisition of the environment the world is (as `todo simulate` numbers them).",
+)
+@click.option(
+    "--speedup",
+    type=click.FloatRange(min=0.01),
+    default=1.0,
+    show_default=True,
+    help="Virtual seconds per real second.",
+)
+@click.option(
+    "--dir",
+    "directory",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where the camera and servo links go (default: a temporary directory).",
+)
+@click.option(
+    "--for",
+    "duration",
+    type=float,
+    default=None,
+    help="Stop after this many real seconds (default: until Ctrl-C).",
+)
+def sim(
+    environment: str,
+    seed: int,
+    index: int,
+    speedup: float,
+    directory: Path | None,
+    duration: float | None,
+) -> None:
+    """Run an emulated camera and servo controller on pseudo-terminals.
+
+    Prints `camera: PATH` and `servo: PATH`, then runs until interrupted. Both
+    speak the real bytes, fed by the simulator's physics, so `todo record`,
+    `todo rig capture` and `todo rig check` work against them as against a rig.
+
+    \b
+    Examples:
+      todo rig sim --env garden --seed 0 --speedup 4
+      todo record --env garden --camera PATH --servo PATH   (in another shell)
+    """
+    from thermal_odometry_cli.sim.devices import EmulatedRig, RigWorld
+
+    with EmulatedRig(
+        RigWorld(environment, seed, index), speedup=speedup, directory=directory
+    ) as emu:
+        click.echo(f"camera: {emu.camera_path}")
+        click.echo(f"servo: {emu.servo_path}", nl=True)
+        import sys
+
+        sys.stdout.flush()
+        signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+        try:
+            end = None if duration is None else time.monotonic() + duration
+            while end is None or time.monotonic() < end:
+                time.sleep(0.1)
+                if emu.failed:
+                    raise click.ClickException("an emulated device failed; see the log above")
+        except KeyboardInterrupt:
+            pass
+
+
+@rig.command()
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory to write the sketch into.",
+)
+def firmware(out: Path) -> None:
+    """Write out the servo controller's Arduino sketch (todo_servo/todo_servo.ino).
+
+    Flash it with the Arduino IDE or arduino-cli; see docs/hardware.md.
+
+    \b
+    Examples:
+      todo rig firmware --out ./firmware
+      arduino-cli compile --fqbn arduino:avr:uno ./firmware/todo_servo
+    """
+    from importlib import resources
+
+    target = out / "todo_servo" / "todo_servo.ino"
+    if target.exists():
+        raise click.ClickException(f"{target} exists already, not overwriting")
+    src = resources.files("thermal_odometry_cli.rig").joinpath("firmware/todo_servo/todo_servo.ino")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+    click.echo(f"wrote {target}")
+
+
+@click.command()
+@click.option(
+    "--env",
+    "environment",
+    required=True,
+    help="Where the rig stands: lab, dining, kitchen, garden.",
+)
+@click.option(
+    "--camera", "camera_port", required=True, help="The camera's port (see `todo rig ports`)."
+)
+@click.option("--servo", "servo_port", required=True, help="The servo controller's port.")
+@click.option(
+    "--speeds", default="20:200:20", show_default=True, help="START:STOP:STEP or a list, deg/s."
+)
+@click.option(
+    "--dwell",
+    type=click.FloatRange(min=0),
+    default=30.0,
+    show_default=True,
+    help="Seconds at each speed (at least one pass each way).",
+)
+@click.option(
+    "--frames",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Record exactly this many frames instead.",
+)
+@click.option("--lens", type=click.Choice(["BAB", "BAA"]), default="BAB", show_default=True)
+@click.option(
+    "--baud", type=int, default=460800, show_default=True, help="Camera baud rate (0: detect)."
+)
+@data_option
+@click.option(
+    "--resume", is_flag=True, help="Continue this environment's last acquisition (new files)."
+)
+@quiet_option
+@click.pass_context
+def record(
+    ctx: click.Context,
+    environment: str,
+    camera_port: str,
+    servo_port: str,
+    speeds: str,
+    dwell: float,
+    frames: int | None,
+    lens: str,
+    baud: int,
+    data: Path,
+    resume: bool,
+    quiet: bool,
+) -> None:
+    """Record one acquisition: sweep through the speeds both ways, save labelled frames.
+
+    Frames go through the crash-safe writer: Ctrl-C stops the servo first, then
+    finishes the files (exit 130, the acquisition valid and resumable); a kill
+    loses at most one second of frames; --resume continues. A camera that
+    vanishes is reopened with backoff and the gap shows as dropped frames; a
+    servo controller that stops answering stops the recording.
+
+    \b
+    Examples:
+      todo record --env garden --camera /dev/ttyUSB0 --servo /dev/ttyACM0
+      todo record --env lab --camera CAM --servo SERVO --speeds 20:100:20 --dwell 20
+      todo record --env garden --camera CAM --servo SERVO --resume
+    """
+    from thermal_odometry_cli.rig.record import RecordConfig
+    from thermal_odometry_cli.rig.record import record as run_record
+    from thermal_odometry_cli.rig.sweep import parse_speeds
+
+    config = RecordConfig(
+        data=data,
+        environment=environment,
+        camera=camera_port,
+        servo=servo_port,
+        speeds_dps=parse_speeds(speeds),
+        dwell_s=dwell,
+        frames=frames,
+        lens=lens,
+        baud=baud or None,
+        resume=resume,
+    )
+    r = run_record(config, show_progress=not is_quiet(ctx, quiet))
+    click.echo(
+        f"recorded {r.acquisition_id}: {r.frames} frames in {r.seconds:.1f} s, "
+        f"{r.dropped} dropped, {r.bad_checksums} bad checksums, {r.resyncs} resyncs, "
+        f"{r.reconnects} reconnects; "
+        f"next: todo validate --data {data}"
+    )

@@ -1,0 +1,47 @@
+"""Finding the rig's serial ports and saying what each looks like."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from thermal_odometry_cli.errors import ThermalOdometryError
+
+
+@dataclass(frozen=True)
+class PortInfo:
+    """One serial port and what answered on it."""
+
+    device: str
+    description: str
+    kind: str  # "camera", "servo" or "unknown"
+    detail: str
+
+
+def probe(device: str, timeout: float = 1.0) -> tuple[str, str]:
+    """What answers on ``device``: ("camera", baud), ("servo", firmware) or ("unknown", why)."""
+    from thermal_odometry_cli.rig.camera import detect_baud
+    from thermal_odometry_cli.rig.servo import ServoController
+
+    try:
+        with ServoController(device, timeout=timeout) as s:
+            assert s.info is not None
+            return "servo", f"todo servo controller, firmware {s.info.firmware}"
+    except ThermalOdometryError:
+        pass
+    try:
+        return "camera", f"GY-MCU90640 at {detect_baud(device, timeout)} baud"
+    except ThermalOdometryError as e:
+        return "unknown", str(e).split(":")[0]
+
+
+def list_ports(extra: list[str] | None = None, probe_ports: bool = True) -> list[PortInfo]:
+    """The system's serial ports (plus ``extra`` paths), each probed unless told not to."""
+    from serial.tools import list_ports as lp
+
+    found = [(p.device, p.description or "") for p in lp.comports()]
+    found += [(d, "given") for d in extra or []]
+    out = []
+    for device, desc in found:
+        kind, detail = probe(device) if probe_ports else ("unknown", "not probed")
+        out.append(PortInfo(device, desc, kind, detail))
+    return out

@@ -1,0 +1,391 @@
+"""``todo record``: one acquisition from the camera and the servo controller.
+
+The recorder configures both devices, queues the sweep plan on the controller
+(``LIMITS``, ``HOME``, one ``PLAN`` per speed step, ``RUN``), then reads frames
+and status lines side by side. Each frame is placed on the controller's clock
+(a linear fit of the status lines' millisecond clock against their arrival),
+numbered by its time slot since ``RUN`` (so a gap shows as missing indices),
+labelled by :func:`thermal_odometry_cli.rig.labels.label_frames` once the
+status lines covering its exposure have arrived, and appended through the
+crash-safe writer.
+
+Timestamps are the frames' arrival on the rig's clock: the host clock at RUN
+plus the controller-clock time since. With a real rig the two clocks run at
+the same rate; with the emulated rig at ``--speedup`` they do not, and the
+controller's is the one the frames were taken on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermal_odometry_cli.dataset.schema import LENSES_DEG, FrameBatch, SensorConfig
+from thermal_odometry_cli.dataset.writer import AcquisitionWriter
+from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.rig.camera import AUTO_MODE, CameraError, GYCamera, refresh_command
+from thermal_odometry_cli.rig.labels import Latency, label_frames, status_arrays
+from thermal_odometry_cli.rig.servo import ServoController, ServoError, Status
+from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
+
+log = logging.getLogger(__name__)
+
+
+class RecordError(ThermalOdometryError):
+    """The recording cannot start or go on."""
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """What ``todo record`` records.
+
+    Attributes:
+        data: Dataset directory.
+        environment: Where the rig stands.
+        camera: The camera's port.
+        servo: The servo controller's port.
+        speeds_dps: The speed schedule.
+        dwell_s: Time at each speed (at least one pass each way).
+        frames: Record exactly this many frames instead (the plan is fitted to it).
+        limits_deg: Sweep limits.
+        accel_dps2: The controller's acceleration.
+        lens: ``BAB`` (55 x 35 deg) or ``BAA`` (110 x 75 deg), for the manifest.
+        baud: Camera baud rate; None detects it.
+        resume: Continue the environment's last acquisition in new files.
+        servo_timeout_s: A controller silent this long stops the recording.
+        reconnect_s: How long to keep trying to reopen a camera that vanished.
+        latency: The timing model.
+    """
+
+    data: Path
+    environment: str
+    camera: str
+    servo: str
+    speeds_dps: tuple[float, ...] = field(default_factory=lambda: parse_speeds(DEFAULT_SPEEDS))
+    dwell_s: float = 30.0
+    frames: int | None = None
+    limits_deg: tuple[float, float] = (0.0, 180.0)
+    accel_dps2: float = 1500.0
+    lens: str = "BAB"
+    baud: int | None = 460800
+    resume: bool = False
+    servo_timeout_s: float = 2.0
+    reconnect_s: float = 30.0
+    latency: Latency = field(default_factory=Latency)
+
+    def __post_init__(self) -> None:
+        if self.lens not in LENSES_DEG:
+            raise RecordError(f"--lens must be one of {', '.join(LENSES_DEG)}")
+        if self.frames is not None and self.frames < 1:
+            raise RecordError("--frames must be >= 1")
+
+
+@dataclass
+class RecordResult:
+    acquisition_id: str
+    frames: int
+    dropped: int
+    bad_checksums: int
+    resyncs: int
+    reconnects: int
+    seconds: float
+
+
+class _Clock:
+    """The controller's clock as a function of the host's, from status lines."""
+
+    def __init__(self) -> None:
+        self.samples: deque[tuple[float, float]] = deque(maxlen=500)  # (host s, ctrl s)
+
+    def add(self, statuses: list[Status]) -> None:
+        for s in statuses:
+            self.samples.append((s.host_ns / 1e9, s.ms / 1000))
+
+    def ready(self) -> bool:
+        return len(self.samples) >= 5
+
+    def to_ctrl(self, host_s: np.ndarray) -> np.ndarray:
+        h = np.array([a for a, _ in self.samples])
+        c = np.array([b for _, b in self.samples])
+        rate = np.polyfit(h - h[0], c, 1)[0] if np.ptp(h) > 0.05 else 1.0
+        # Lines arrive late, never early: the status that came fastest fixes the offset.
+        offset = float(np.max(c - rate * (h - h[0])))
+        return np.asarray(offset + rate * (np.asarray(host_s) - h[0]))
+
+
+def _plan(config: RecordConfig, fps: float, speeds: tuple[float, ...]) -> SweepPlan:
+    if config.frames is not None:
+        return SweepPlan.for_duration(
+            speeds, config.frames / fps, limits_deg=config.limits_deg, accel_dps2=config.accel_dps2
+        )
+    return SweepPlan(speeds, config.dwell_s, config.limits_deg, config.accel_dps2)
+
+
+def _remaining_speeds(
+    root: Path, acquisition_id: str, speeds: tuple[float, ...]
+) -> tuple[float, ...]:
+    """The speeds not yet recorded both ways in an acquisition's segments."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+
+    f = load_frames(root, acquisitions=[acquisition_id], pixels="none")
+    seg = f.segment_id >= 0
+    done = set(np.round(f.speed_dps[seg], 1).tolist())
+    return tuple(v for v in speeds if not (round(v, 1) in done and round(-v, 1) in done))
+
+
+def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult:
+    """Record one acquisition (or continue one with ``resume``).
+
+    Raises:
+        CameraError, ServoError: a device cannot be opened or stops working.
+        RecordError: nothing to record.
+        DatasetError: the dataset refuses the acquisition.
+    """
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.progress import progress_bar
+
+    fps = 8.0
+    sensor = SensorConfig(fov_deg=LENSES_DEG[config.lens], refresh_hz=16.0, fps=fps)
+    speeds = config.speeds_dps
+    resume_id = None
+    if config.resume:
+        m = Manifest.read(config.data)
+        mine = [a for a in m.acquisitions if a.environment == config.environment]
+        if not mine:
+            raise RecordError(f"no {config.environment} acquisition in {config.data} to resume")
+        resume_id = mine[-1].id
+        speeds = _remaining_speeds(config.data, resume_id, speeds)
+        if not speeds:
+            raise RecordError(
+                f"{resume_id} already covers every speed both ways; nothing to resume"
+            )
+    plan = _plan(config, fps, speeds)
+    _warm_up_writer()
+
+    camera = GYCamera(config.camera, config.baud)
+    camera.open()
+    try:
+        with ServoController(config.servo, timeout=config.servo_timeout_s) as servo:
+            camera.send(refresh_command(8.0))  # the board's "8 Hz": 8 full frames/s
+            camera.send(AUTO_MODE)
+            camera.frames(1, timeout=3.0)  # it answers like a camera
+            lo, hi = config.limits_deg
+            servo.limits(lo, hi, config.accel_dps2)
+            servo.home()
+            _wait_home(servo, lo, config.servo_timeout_s + 30)
+            for v, n in plan.steps():
+                servo.plan(v, n)
+            writer = (
+                AcquisitionWriter.resume(config.data, resume_id, sensor=sensor)
+                if resume_id
+                else AcquisitionWriter.create(
+                    config.data, config.environment, sensor=sensor, speeds_dps=config.speeds_dps
+                )
+            )
+            bar = progress_bar(
+                total=len(plan.steps()),
+                desc=f"record {writer.record.id}",
+                unit="step",
+                enabled=show_progress,
+            )
+            with writer:
+                try:
+                    return _run(config, plan, camera, servo, writer, bar, fps)
+                except BaseException:
+                    # The servo first, then the files (the writer closes on the way out).
+                    with contextlib.suppress(ServoError):
+                        servo.stop()
+                    raise
+                finally:
+                    bar.close()
+    finally:
+        camera.close()
+
+
+def _warm_up_writer() -> None:
+    """Pay pyarrow's first-write costs now (imports, codec set-up: about 0.25 s).
+
+    Paid at the first part instead, they would stall the loop while frames pile
+    up in the port's buffer, and some would be lost."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from thermal_odometry_cli.dataset.shards import WRITE_OPTIONS, batch_to_table
+
+    z = np.zeros(1)
+    batch = FrameBatch(np.zeros((1, 24, 32), np.int16), z, z, z, z, z - 1, np.zeros(1, np.int64))
+    pq.write_table(
+        batch_to_table(batch, "warm-01", "warm"), pa.BufferOutputStream(), **WRITE_OPTIONS
+    )
+
+
+def _wait_home(servo: ServoController, lo: float, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = servo.poll()
+        if got and got[-1].phase == "I" and abs(got[-1].angle_deg - lo) < 0.5:
+            return
+        time.sleep(0.005)
+    raise ServoError(f"the servo did not reach home ({lo:g} deg) within {timeout:g} s")
+
+
+def _run(
+    config: RecordConfig,
+    plan: SweepPlan,
+    camera: GYCamera,
+    servo: ServoController,
+    writer: AcquisitionWriter,
+    bar: Any,
+    fps: float,
+) -> RecordResult:
+    lat = config.latency
+    period = 1.0 / fps
+    run_ms = servo.run()
+    run_s = run_ms / 1000
+    clock = _Clock()
+    recent: deque[Status] = deque(maxlen=10 * 50)
+    pending: list[tuple[int, float, np.ndarray, int]] = []  # (index, ctrl arrival s, pixels, ta)
+    host_at_run: int | None = None
+    base_index = writer._next_index
+    last_index = -1
+    reconnects = 0
+    started = time.monotonic()
+    last_status = time.monotonic()
+    step_ends = np.cumsum([n for _, n in plan.steps()])
+    shown_step = 0
+    end_s = run_s + plan.duration_s if config.frames is None else run_s + config.frames * period
+
+    prev_arrival: float | None = None
+    next_index = 0
+
+    def number(arrival_ctrl: float) -> int | None:
+        """The frame's index since RUN: the next one, or more after a gap in time.
+
+        Counting frames (rather than rounding each arrival to a time slot) keeps
+        the host's read jitter from ever giving two frames one index."""
+        nonlocal prev_arrival, next_index
+        if prev_arrival is None:
+            start = arrival_ctrl - lat.transfer_s - period
+            if start < run_s - period / 2:
+                return None  # exposed before RUN
+            next_index = round((start - run_s) / period)
+        else:
+            next_index += max(1, round((arrival_ctrl - prev_arrival) / period))
+        prev_arrival = arrival_ctrl
+        return next_index
+
+    while True:
+        got = servo.poll()
+        if got:
+            last_status = time.monotonic()
+            clock.add(got)
+            recent.extend(got)
+            done_passes = got[-1].pass_no + (1 if got[-1].phase == "I" else 0)
+            step = int(np.searchsorted(step_ends, max(done_passes, 0), side="right"))
+            if step > shown_step:
+                bar.update(step - shown_step)
+                shown_step = step
+        elif time.monotonic() - last_status > config.servo_timeout_s:
+            with contextlib.suppress(ServoError):
+                servo.home()
+            raise ServoError(
+                f"the servo controller on {config.servo} stopped answering; the recording "
+                f"was stopped (and the servo commanded home). {writer.frames_written} frames "
+                f"are saved in {writer.record.id}: continue with --resume"
+            )
+        try:
+            frames = camera.read(0.02)
+        except CameraError as e:
+            log.warning("camera vanished (%s); reconnecting", e)
+            _reconnect(camera, config)
+            reconnects += 1
+            frames = []
+        if frames and clock.ready():
+            arrivals = clock.to_ctrl(np.array([f.host_ns / 1e9 for f in frames]))
+            if host_at_run is None:
+                host_at_run = int(frames[0].host_ns - (arrivals[0] - run_s) * 1e9)
+            for f, a in zip(frames, arrivals, strict=True):
+                k = number(float(a))
+                if k is not None:
+                    pending.append((k, float(a), f.pixels, f.ta))
+        # Label what the status lines already cover.
+        if pending and recent:
+            latest = recent[-1].ms / 1000
+            # Frames in order, while the statuses cover their exposure.
+            n_ready = 0
+            while n_ready < len(pending) and pending[n_ready][1] - lat.transfer_s + 0.04 <= latest:
+                n_ready += 1
+            ready, pending = pending[:n_ready], pending[n_ready:]
+            if config.frames is not None:
+                ready = [p for p in ready if p[0] < config.frames]
+            if ready:
+                idx = np.array([p[0] for p in ready])
+                arrivals = np.array([p[1] for p in ready])
+                status = status_arrays(list(recent), run_ms)
+                labels = label_frames(
+                    status, arrivals - lat.transfer_s - period - run_s, period, lat
+                )
+                writer.append(
+                    FrameBatch(
+                        pixels=np.stack([p[2] for p in ready]),
+                        # The frame's arrival on the rig clock, from its index: measured
+                        # arrivals are only as good as the host's reads (bursts, jitter).
+                        timestamp_ns=(host_at_run or 0)
+                        + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
+                        sensor_temp=np.array([p[3] for p in ready]),
+                        speed_dps=labels.speed_dps,
+                        angle_deg=labels.angle_deg,
+                        segment_id=labels.segment_id,
+                        frame_index=base_index + idx,
+                    )
+                )
+                last_index = int(idx[-1])
+        writer.poll()
+        elapsed = time.monotonic() - started
+        st = camera.parser.stats
+        bar.set_postfix_str(
+            f"{writer.frames_written + writer.frames_buffered} frames, "
+            f"{(writer.frames_written + writer.frames_buffered) / max(elapsed, 1e-9):.1f} fps, "
+            f"{st.bad_checksums} bad, {st.resyncs} resyncs"
+        )
+        if recent and recent[-1].ms / 1000 > end_s + 0.2 and not pending:
+            break
+        if config.frames is not None and last_index + 1 >= config.frames:
+            break
+    bar.update(len(step_ends) - shown_step)
+    st = camera.parser.stats
+    n = writer.frames_written + writer.frames_buffered
+    return RecordResult(
+        acquisition_id=writer.record.id,
+        frames=n,
+        dropped=max(0, last_index + 1 - n),
+        bad_checksums=st.bad_checksums,
+        resyncs=st.resyncs,
+        reconnects=reconnects,
+        seconds=time.monotonic() - started,
+    )
+
+
+def _reconnect(camera: GYCamera, config: RecordConfig) -> None:
+    """Reopen a camera that vanished, backing off, until ``reconnect_s`` runs out."""
+    camera.close()
+    deadline = time.monotonic() + config.reconnect_s
+    delay = 0.05
+    while time.monotonic() < deadline:
+        time.sleep(delay)
+        try:
+            camera.open()
+            return
+        except CameraError:
+            delay = min(delay * 2, 1.0)
+    raise CameraError(
+        f"the camera on {config.camera} vanished and did not come back within "
+        f"{config.reconnect_s:g} s; the frames so far are saved: continue with --resume"
+    )
