@@ -358,7 +358,7 @@ class AcquisitionWriter:
             lock.close()
             raise
         last = max((s.last_index for s in record.shards), default=-1)
-        return cls(
+        writer = cls(
             root,
             record,
             manifest,
@@ -367,6 +367,12 @@ class AcquisitionWriter:
             next_seq=next_shard_seq(adir),
             lock_file=lock,
         )
+        if record.shards:  # new frames must come after the old ones in time too
+            from thermal_odometry_cli.dataset.reader import load_frames
+
+            old = load_frames(root, acquisitions=[acquisition_id], pixels="none")
+            writer._last_ts = int(old.timestamp_ns[-1]) if len(old) else None
+        return writer
 
     @staticmethod
     def _sensor_diff(have: SensorConfig, want: SensorConfig, root: Path) -> str:
@@ -442,6 +448,11 @@ class AcquisitionWriter:
             f.close()
 
     # -- writing --
+
+    @property
+    def last_timestamp_ns(self) -> int | None:
+        """The timestamp of the last frame appended (or on disk, after resume)."""
+        return self._last_ts
 
     @property
     def frames_written(self) -> int:

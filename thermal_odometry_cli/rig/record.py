@@ -311,6 +311,8 @@ def _run(
             arrivals = clock.to_ctrl(np.array([f.host_ns / 1e9 for f in frames]))
             if host_at_run is None:
                 host_at_run = int(frames[0].host_ns - (arrivals[0] - run_s) * 1e9)
+                # A resumed acquisition's clock goes on after its last frame.
+                host_at_run = max(host_at_run, writer.last_timestamp_ns or 0)
             for f, a in zip(frames, arrivals, strict=True):
                 k = number(float(a))
                 if k is not None:

@@ -1,0 +1,160 @@
+"""`todo record` end to end, against the emulated rig on ptys, with and without faults."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thermal_odometry_cli.dataset.reader import load_frames
+from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.validate import validate_dataset
+from thermal_odometry_cli.rig.camera import CameraError
+from thermal_odometry_cli.rig.record import RecordConfig, record
+from thermal_odometry_cli.rig.servo import ServoError
+from thermal_odometry_cli.sim.devices import EmulatedRig, Faults, RigWorld
+from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(root: Path, rig: EmulatedRig, frames: int = 480, **kw: object) -> object:
+    config = RecordConfig(
+        data=root,
+        environment=rig.world_spec.environment,
+        camera=rig.camera_path,
+        servo=rig.servo_path,
+        frames=frames,
+        **kw,  # type: ignore[arg-type]
+    )
+    return record(config)
+
+
+def test_record_gives_the_frames_todo_simulate_gives(tmp_path: Path) -> None:
+    with EmulatedRig(RigWorld("garden", 0, 1), speedup=5) as rig:
+        result = run(tmp_path / "rec", rig)
+    assert validate_dataset(tmp_path / "rec").errors == []
+    rec = load_frames(tmp_path / "rec", pixels="raw")
+    simulate_dataset(SimulateConfig(data=tmp_path / "sim", seed=0, counts={"garden": [480]}))
+    sim = load_frames(tmp_path / "sim", pixels="raw")
+    assert rec.pixels is not None and sim.pixels is not None
+    assert len(rec) >= 470, result  # a frame or two may be lost to the host's scheduling
+    # Every recorded frame is, byte for byte, the simulated frame of the same index.
+    np.testing.assert_array_equal(rec.pixels, sim.pixels[rec.frame_index])
+    same_segment = rec.segment_id == sim.segment_id[rec.frame_index]
+    assert same_segment.mean() > 0.95  # labels differ only where the host clock blurs a boundary
+
+
+def test_record_survives_corrupted_and_dropped_bytes(tmp_path: Path) -> None:
+    faults = Faults(corrupt_every=7, drop_every=11)
+    with EmulatedRig(RigWorld("lab", 1, 1), speedup=8, faults=faults) as rig:
+        result = run(tmp_path, rig)
+    assert result.bad_checksums > 0  # type: ignore[attr-defined]
+    assert validate_dataset(tmp_path).errors == []
+    n = len(load_frames(tmp_path, pixels="none"))
+    # Every 7th frame corrupted and every 11th cut short are lost; the rest are kept.
+    assert abs(n - 480 * (1 - 1 / 7 - 1 / 11)) < 20, n
+
+
+def test_a_camera_that_vanishes_is_reopened_and_the_gap_recorded(tmp_path: Path) -> None:
+    faults = Faults(camera_unplug_at=20.0, camera_unplug_s=4.0)
+    with EmulatedRig(RigWorld("kitchen", 0, 1), speedup=8, faults=faults) as rig:
+        result = run(tmp_path, rig)
+    assert result.reconnects == 1  # type: ignore[attr-defined]
+    report = validate_dataset(tmp_path)
+    assert report.errors == []
+    assert [p.code for p in report.warnings] == ["frame-drops"]
+
+
+def test_a_servo_that_stops_answering_stops_the_recording(tmp_path: Path) -> None:
+    faults = Faults(servo_silent_at=25.0)
+    with (
+        EmulatedRig(RigWorld("dining", 0, 1), speedup=8, faults=faults) as rig,
+        pytest.raises(ServoError, match=r"stopped answering.*continue with --resume"),
+    ):
+        run(tmp_path, rig, servo_timeout_s=0.5)
+    assert validate_dataset(tmp_path).errors == []
+    assert Manifest.read(tmp_path).acquisition("dining-01").status == "closed"
+
+
+def test_wrong_ports_fail_with_a_message(tmp_path: Path) -> None:
+    with EmulatedRig(RigWorld("lab", 0, 1), speedup=4) as rig:
+        with pytest.raises(CameraError, match="cannot open camera port /nope"):
+            record(RecordConfig(tmp_path, "lab", "/nope", rig.servo_path, frames=480))
+        with pytest.raises(ServoError, match="no answer to HELLO"):
+            record(
+                RecordConfig(
+                    tmp_path,
+                    "lab",
+                    rig.camera_path,
+                    rig.camera_path,
+                    frames=480,
+                    servo_timeout_s=0.3,
+                )
+            )
+
+
+def _record_process(root: Path, rig: EmulatedRig) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "thermal_odometry_cli",
+            "record",
+            "--env",
+            "garden",
+            "--camera",
+            rig.camera_path,
+            "--servo",
+            rig.servo_path,
+            "--frames",
+            "480",
+            "--data",
+            str(root),
+            "--quiet",
+        ],
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _wait_for_frames(root: Path, proc: subprocess.Popen[bytes], at_least_files: int) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list(root.glob("acquisitions/*/part-*.parquet"))) >= at_least_files:
+            return
+        time.sleep(0.05)
+    raise AssertionError("the recorder wrote nothing")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_interrupted_recording_is_valid_and_resumes(tmp_path: Path, sig: int) -> None:
+    root = tmp_path / "data"
+    with EmulatedRig(RigWorld("garden", 3, 1), speedup=6) as rig:
+        proc = _record_process(root, rig)
+        _wait_for_frames(root, proc, 3)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        if sig == signal.SIGINT:
+            assert proc.returncode == 130, err
+            assert validate_dataset(root).errors == []  # Ctrl-C: finished files, valid at once
+        else:
+            assert proc.returncode == -signal.SIGKILL
+        frames_before = len(load_frames(root, pixels="none")) if sig == signal.SIGINT else None
+        resumed = record(
+            RecordConfig(root, "garden", rig.camera_path, rig.servo_path, resume=True, dwell_s=0.0)
+        )
+    assert validate_dataset(root).errors == []
+    after = load_frames(root, pixels="none")
+    assert resumed.frames > 0  # type: ignore[attr-defined]
+    if frames_before is not None:
+        assert len(after) > frames_before
+    assert Manifest.read(root).acquisition("garden-01").status == "closed"
