@@ -158,3 +158,13 @@ def test_interrupted_recording_is_valid_and_resumes(tmp_path: Path, sig: int) ->
     if frames_before is not None:
         assert len(after) > frames_before
     assert Manifest.read(root).acquisition("garden-01").status == "closed"
+
+
+def test_a_stalled_camera_leaves_a_gap_and_the_recording_goes_on(tmp_path: Path) -> None:
+    faults = Faults(camera_stall_at=20.0, camera_stall_s=3.0)
+    with EmulatedRig(RigWorld("lab", 2, 1), speedup=8, faults=faults) as rig:
+        result = run(tmp_path, rig)
+    report = validate_dataset(tmp_path)
+    assert report.errors == []
+    assert [p.code for p in report.warnings] == ["frame-drops"]
+    assert result.dropped >= 20  # type: ignore[attr-defined]  # 3 s at 8 fps

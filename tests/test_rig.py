@@ -193,3 +193,40 @@ def test_wrong_ports_say_what_is_wrong(rig: EmulatedRig) -> None:
         pytest.raises(CameraError, match="no valid frame"),
     ):
         cam.frames(1, timeout=0.3)
+
+
+def test_the_controller_answers_byte_for_byte(rig: EmulatedRig) -> None:
+    import serial
+
+    port = serial.serial_for_url(rig.servo_path, baudrate=115200, timeout=0.5)
+    try:
+        port.write(b"HELLO*42\n")
+        replies = []
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and not any(r.startswith(b"TODO") for r in replies):
+            replies.append(port.readline().strip())
+        assert b"TODO-SERVO 1 fw=1.0.0-emulated range=180 max=350*60" in replies
+        port.write(b"HELLO*43\n")  # a bad checksum
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline:
+            line = port.readline().strip()
+            if not line.startswith(b"S "):
+                break
+        assert line == b"ERR checksum*68"
+    finally:
+        port.close()
+
+
+def test_record_without_ports_says_which_it_found(tmp_path: object) -> None:
+    from click.testing import CliRunner
+
+    from thermal_odometry_cli.cli import cli
+
+    result = CliRunner().invoke(cli, ["record", "--env", "garden", "--camera", "/nope/cam"])
+    assert result.exit_code == 1
+    assert result.output.startswith("Error: no port answered like the servo; pass --servo PORT.")
+    result = CliRunner().invoke(
+        cli, ["record", "--env", "garden", "--camera", "/nope/cam", "--servo", "/nope/servo"]
+    )
+    assert result.exit_code == 1
+    assert result.output.startswith("Error: cannot open camera port /nope/cam")

@@ -306,9 +306,11 @@ def firmware(out: Path) -> None:
     help="Where the rig stands: lab, dining, kitchen, garden.",
 )
 @click.option(
-    "--camera", "camera_port", required=True, help="The camera's port (see `todo rig ports`)."
+    "--camera", "camera_port", default=None, help="The camera's port (default: the one found)."
 )
-@click.option("--servo", "servo_port", required=True, help="The servo controller's port.")
+@click.option(
+    "--servo", "servo_port", default=None, help="The controller's port (default: the one found)."
+)
 @click.option(
     "--speeds", default="20:200:20", show_default=True, help="START:STOP:STEP or a list, deg/s."
 )
@@ -338,8 +340,8 @@ def firmware(out: Path) -> None:
 def record(
     ctx: click.Context,
     environment: str,
-    camera_port: str,
-    servo_port: str,
+    camera_port: str | None,
+    servo_port: str | None,
     speeds: str,
     dwell: float,
     frames: int | None,
@@ -355,7 +357,9 @@ def record(
     finishes the files (exit 130, the acquisition valid and resumable); a kill
     loses at most one second of frames; --resume continues. A camera that
     vanishes is reopened with backoff and the gap shows as dropped frames; a
-    servo controller that stops answering stops the recording.
+    servo controller that stops answering stops the recording. Without
+    --camera/--servo it uses the one port that answers like each device (see
+    `todo rig ports`), and lists the ports when none or several do.
 
     \b
     Examples:
@@ -363,9 +367,12 @@ def record(
       todo record --env lab --camera CAM --servo SERVO --speeds 20:100:20 --dwell 20
       todo record --env garden --camera CAM --servo SERVO --resume
     """
+    from thermal_odometry_cli.rig.ports import find_rig
     from thermal_odometry_cli.rig.record import RecordConfig
     from thermal_odometry_cli.rig.record import record as run_record
     from thermal_odometry_cli.rig.sweep import parse_speeds
+
+    camera_port, servo_port = find_rig(camera_port, servo_port)
 
     config = RecordConfig(
         data=data,

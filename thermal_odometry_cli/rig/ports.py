@@ -45,3 +45,29 @@ def list_ports(extra: list[str] | None = None, probe_ports: bool = True) -> list
         kind, detail = probe(device) if probe_ports else ("unknown", "not probed")
         out.append(PortInfo(device, desc, kind, detail))
     return out
+
+
+def find_rig(camera: str | None, servo: str | None) -> tuple[str, str]:
+    """The camera's and the servo controller's ports: as given, or the one port that
+    answers like each.
+
+    Raises:
+        ThermalOdometryError: none or several ports answer like a device (it lists them).
+    """
+    if camera and servo:
+        return camera, servo
+    ports = list_ports()
+    found = {}
+    for kind, given in (("camera", camera), ("servo", servo)):
+        if given:
+            found[kind] = given
+            continue
+        matches = [p.device for p in ports if p.kind == kind]
+        if len(matches) != 1:
+            listing = "; ".join(f"{p.device}: {p.kind} ({p.detail})" for p in ports) or "none"
+            what = "no port" if not matches else f"{len(matches)} ports"
+            raise ThermalOdometryError(
+                f"{what} answered like the {kind}; pass --{kind} PORT. Ports: {listing}"
+            )
+        found[kind] = matches[0]
+    return found["camera"], found["servo"]
