@@ -11,6 +11,7 @@ import click
 from thermal_odometry_cli import __version__
 from thermal_odometry_cli.cli.common import TodoGroup, configure_logging
 from thermal_odometry_cli.cli.dataset import info, repair, validate
+from thermal_odometry_cli.cli.learn import demo, evaluate, split, train
 from thermal_odometry_cli.cli.rig import record, rig
 from thermal_odometry_cli.cli.simulate import simulate, view
 
@@ -29,6 +30,7 @@ def cli(ctx: click.Context, quiet: bool, verbose: int) -> None:
 
     \b
     Start here:
+      todo demo                        simulate, train and evaluate, in minutes
       todo simulate --preset tiny      a small dataset from the simulated rig
       todo info --data ./data          what a dataset holds (like Table 1)
       todo validate --data ./data      check it; exit 1 lists each problem
@@ -49,6 +51,10 @@ cli.add_command(simulate)
 cli.add_command(view)
 cli.add_command(rig)
 cli.add_command(record)
+cli.add_command(split)
+cli.add_command(train)
+cli.add_command(evaluate)
+cli.add_command(demo)
 
 
 def main() -> None:

@@ -387,6 +387,9 @@ class Manifest:
         simulator: The simulator's parameters and seed, when simulated.
         created_utc: When the dataset was created.
         software: The package and version that created it.
+        folds: The evaluation folds written by ``todo split``:
+            ``{"test_environment": ..., "folds": [{"fold": k, "test": [...],
+            "train": [...]}, ...]}``.
         extra: Top-level keys this version does not know (written by a newer
             todo), kept as they are so that rewriting the manifest loses nothing.
     """
@@ -401,6 +404,7 @@ class Manifest:
     simulator: Mapping[str, Any] | None = None
     created_utc: str | None = None
     software: str | None = None
+    folds: Mapping[str, Any] | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -439,6 +443,11 @@ class Manifest:
                 value is None or isinstance(value, str), "manifest", f"{name} must be a string"
             )
         _require(isinstance(self.extra, Mapping), "manifest", "extra must be an object")
+        _require(
+            self.folds is None or isinstance(self.folds, Mapping),
+            "manifest",
+            "folds must be an object or absent",
+        )
 
     # -- lookups --
 
@@ -493,6 +502,7 @@ class Manifest:
             "units": dict(self.units),
             "environments": list(self.environments),
             "acquisitions": [a.to_dict() for a in self.acquisitions],
+            **({"folds": dict(self.folds)} if self.folds is not None else {}),
             **{k: v for k, v in self.extra.items() if k not in _MANIFEST_KEYS},
         }
 

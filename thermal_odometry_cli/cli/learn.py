@@ -1,0 +1,292 @@
+"""``todo split``, ``todo train``, ``todo eval``, ``todo demo``: learning and its evaluation."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from thermal_odometry_cli.cli.common import (
+    data_option,
+    echo_json,
+    is_quiet,
+    json_option,
+    quiet_option,
+)
+
+
+def runs_option(f: Any) -> Any:
+    return click.option(
+        "--runs",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path("runs"),
+        show_default=True,
+        help="Directory of training runs.",
+    )(f)
+
+
+@click.command()
+@data_option
+@click.option(
+    "--test-env",
+    default="garden",
+    show_default=True,
+    help="Environment whose acquisitions are held out.",
+)
+@json_option
+def split(data: Path, test_env: str, as_json: bool) -> None:
+    """Write the evaluation folds into the dataset: fold k holds out acquisition k.
+
+    Fold k holds out acquisition k of the test environment and trains on every
+    other acquisition of every environment (the paper's 6-fold garden
+    protocol). No acquisition is ever on both sides.
+
+    \b
+    Examples:
+      todo split
+      todo split --data ./paper-sim --test-env kitchen
+    """
+    from thermal_odometry_cli.dataset.split import write_folds
+
+    folds = write_folds(data, test_env)
+    if as_json:
+        echo_json([f.to_dict() for f in folds])
+        return
+    for f in folds:
+        click.echo(f"fold {f.fold}: test {', '.join(f.test)}; train {len(f.train)} acquisitions")
+
+
+def _folds(data: Path, fold: str) -> list[int]:
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.split import read_folds
+
+    if fold == "all":
+        return [f.fold for f in read_folds(Manifest.read(data))]
+    try:
+        return [int(fold)]
+    except ValueError:
+        raise click.UsageError(f"--fold must be a number or 'all', got {fold!r}") from None
+
+
+@click.command()
+@click.option(
+    "--nf", type=click.IntRange(1, 10), default=3, show_default=True, help="Frames per window."
+)
+@click.option(
+    "--nr", type=click.IntRange(1, 4), default=1, show_default=True, help="Resolution factor."
+)
+@click.option("--fold", default="all", show_default=True, help="A fold number, or 'all'.")
+@click.option("--epochs", type=click.IntRange(min=1), default=40, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=32, show_default=True)
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=1e-3, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Torch threads (default: all cores).",
+)
+@click.option("--resume", is_flag=True, help="Continue interrupted runs.")
+@data_option
+@runs_option
+@quiet_option
+@click.pass_context
+def train(
+    ctx: click.Context,
+    nf: int,
+    nr: int,
+    fold: str,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    threads: int | None,
+    resume: bool,
+    data: Path,
+    runs: Path,
+    quiet: bool,
+) -> None:
+    """Train the paper's CNN on Nf frames at resolution Nr, one run per fold.
+
+    The paper's recipe by default: Adam, lr 1e-3, batch 32, 40 epochs, the
+    reverse Huber loss, a fixed seed (deterministic on CPU). Each fold's run
+    directory (RUNS/nfN-nrR/fold-K) holds the checkpoint, the config, the
+    normalisation, a fingerprint of the data, the per-epoch losses and the
+    package version. Needs folds (`todo split`).
+
+    \b
+    Examples:
+      todo train --nf 3 --nr 1
+      todo train --nf 5 --nr 2 --fold 4 --epochs 10
+      todo train --nf 3 --nr 1 --resume
+    """
+    from thermal_odometry_cli.training.fit import TrainConfig
+    from thermal_odometry_cli.training.fit import train as run_train
+
+    for k in _folds(data, fold):
+        config = TrainConfig(
+            data=data,
+            runs=runs,
+            nf=nf,
+            nr=nr,
+            fold=k,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            seed=seed,
+            threads=threads,
+            resume=resume,
+        )
+        r = run_train(config, show_progress=not is_quiet(ctx, quiet))
+        if r.skipped:
+            click.echo(f"fold {k}: already trained in {r.run_dir} (same recipe and data)")
+        else:
+            click.echo(
+                f"fold {k}: {r.n_windows} windows, {r.params} parameters, "
+                f"loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f} in {r.seconds:.1f} s -> {r.run_dir}"
+            )
+
+
+@click.command(name="eval")
+@click.option(
+    "--fold",
+    "fold_k",
+    type=click.IntRange(min=1),
+    required=True,
+    help="Which fold's held-out acquisition.",
+)
+@click.option(
+    "--nf",
+    type=click.IntRange(1, 10),
+    default=None,
+    help="With --nr: the run trained at Nf, Nr (default 3, 1).",
+)
+@click.option("--nr", type=click.IntRange(1, 4), default=None)
+@click.option(
+    "--run",
+    "run",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="A run directory.",
+)
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A checkpoint file.",
+)
+@click.option(
+    "--plots",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where to write the plots (default: the run directory).",
+)
+@data_option
+@runs_option
+@json_option
+def evaluate(
+    fold_k: int,
+    nf: int | None,
+    nr: int | None,
+    run: Path | None,
+    checkpoint: Path | None,
+    plots: Path | None,
+    data: Path,
+    runs: Path,
+    as_json: bool,
+) -> None:
+    """Evaluate a trained CNN on fold K's held-out acquisition.
+
+    Reports the metrics contract (MSE, RMSE, MAE in deg/s, normalised MSE,
+    RMSE in pixels per frame, the mean predictor's RMSE, errors by speed) and
+    the rotational odometry heading error after 1 s, 10 s and 60 s; writes two
+    plots (predicted vs true speed, error by speed).
+
+    \b
+    Examples:
+      todo eval --fold 4
+      todo eval --fold 2 --nf 5 --nr 2 --json
+      todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
+    """
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+    from thermal_odometry_cli.evaluation.report import format_result, plot_result
+    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
+
+    chosen = [o for o in (run, checkpoint) if o is not None]
+    if len(chosen) > 1 or (chosen and (nf is not None or nr is not None)):
+        raise click.UsageError("give one of --nf/--nr, --run or --checkpoint")
+    if checkpoint is None:
+        directory = run or run_dir(runs, nf or 3, nr or 1, fold_k)
+        checkpoint = directory / CHECKPOINT_FILE
+    result = evaluate_model(data, fold_k, checkpoint)
+    written = plot_result(result, plots or checkpoint.parent, f"eval-fold-{fold_k}")
+    result.pop("_plot")
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(format_result(result))
+        click.echo(f"  plots: {', '.join(map(str, written))}")
+
+
+@click.command()
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("demo"),
+    show_default=True,
+    help="Where the demo dataset goes (made if missing).",
+)
+@runs_option
+@click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True)
+@quiet_option
+@click.pass_context
+def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -> None:
+    """Simulate a small dataset, validate, split, train fold 1, evaluate, print the table.
+
+    Everything runs on the simulated rig (the `demo` preset: 9 acquisitions of
+    1,200 frames), in a few minutes on 2 cores. The numbers describe the
+    simulator, not a real camera.
+
+    \b
+    Examples:
+      todo demo
+      todo demo --data ./demo --epochs 20
+    """
+    from thermal_odometry_cli.dataset.schema import MANIFEST_FILE
+    from thermal_odometry_cli.dataset.split import write_folds
+    from thermal_odometry_cli.dataset.validate import validate_dataset
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+    from thermal_odometry_cli.evaluation.report import format_result, plot_result
+    from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
+    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig
+    from thermal_odometry_cli.training.fit import train as run_train
+
+    show = not is_quiet(ctx, quiet)
+    t0 = time.perf_counter()
+    if not (data / MANIFEST_FILE).exists():
+        click.echo(
+            f"1/5 simulating the demo preset into {data} (simulated data, not a real camera)"
+        )
+        simulate_dataset(SimulateConfig(data=data, preset="demo"), show_progress=show)
+    else:
+        click.echo(f"1/5 using the dataset already in {data}")
+    report = validate_dataset(data)
+    if not report.ok():
+        raise click.ClickException(f"{data} does not validate; run `todo validate --data {data}`")
+    click.echo(f"2/5 validated: {report.acquisitions} acquisitions, {report.frames} frames")
+    folds = write_folds(data, "garden")
+    click.echo(f"3/5 split: {len(folds)} garden folds; fold 1 tests on {folds[0].test[0]}")
+    r = run_train(
+        TrainConfig(data=data, runs=runs, fold=1, epochs=epochs, resume=True), show_progress=show
+    )
+    click.echo(
+        f"4/5 trained fold 1: {r.n_windows} windows, loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f}"
+    )
+    result = evaluate_model(data, 1, r.run_dir / CHECKPOINT_FILE)
+    plot_result(result, r.run_dir, "eval-fold-1")
+    result.pop("_plot")
+    click.echo("5/5 evaluated (simulated data):")
+    click.echo(format_result(result))
+    click.echo(f"done in {time.perf_counter() - t0:.0f} s; plots in {r.run_dir}")

@@ -1,0 +1,121 @@
+"""Training windows: Nf consecutive frames of one constant-speed segment, averaged Nr x Nr.
+
+A window never straddles a segment, an acquisition or a frame drop; its label
+is the segment's speed. Everything is vectorised: no per-window Python work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from thermal_odometry_cli.dataset.reader import Frames
+from thermal_odometry_cli.dataset.schema import NO_SEGMENT
+from thermal_odometry_cli.errors import ThermalOdometryError
+
+NF_RANGE = range(1, 11)
+NR_RANGE = range(1, 5)
+
+
+class WindowError(ThermalOdometryError):
+    """Windows that cannot be made as asked."""
+
+
+def check_nf_nr(nf: int, nr: int) -> None:
+    if nf not in NF_RANGE:
+        raise WindowError(f"--nf must be 1..10, got {nf}")
+    if nr not in NR_RANGE:
+        raise WindowError(f"--nr must be 1..4, got {nr}")
+
+
+def window_starts(frames: Frames, nf: int, rows: np.ndarray | None = None) -> np.ndarray:
+    """Rows where a valid window of ``nf`` frames starts (within ``rows``, default all).
+
+    Valid: all ``nf`` frames in one acquisition, one segment (not -1), with
+    consecutive frame indices.
+    """
+    n = len(frames)
+    seg, idx, acq = frames.segment_id, frames.frame_index, frames.acquisition
+    ok = seg != NO_SEGMENT
+    if rows is not None:
+        keep = np.zeros(n, bool)
+        keep[rows] = True
+        ok &= keep
+    if nf == 1:
+        return np.flatnonzero(ok)
+    link = ok[:-1] & ok[1:] & (seg[:-1] == seg[1:]) & (acq[:-1] == acq[1:]) & (np.diff(idx) == 1)
+    csum = np.concatenate([[0], np.cumsum(link)])
+    starts = np.arange(n - nf + 1)
+    full = csum[starts + nf - 1] - csum[starts] == nf - 1
+    return np.asarray(starts[full])
+
+
+def downsample(pixels: np.ndarray, nr: int) -> np.ndarray:
+    """Average (..., 24, 32) frames over nr x nr blocks, dropping the remainder.
+
+    Example:
+        >>> x = np.arange(24 * 32, dtype=np.float32).reshape(24, 32)
+        >>> downsample(x, 3).shape, float(downsample(x, 3)[0, 0]) == float(x[:3, :3].mean())
+        ((8, 10), True)
+    """
+    if nr == 1:
+        return pixels
+    h, w = pixels.shape[-2] // nr * nr, pixels.shape[-1] // nr * nr
+    p = pixels[..., :h, :w]
+    shape = (*p.shape[:-2], h // nr, nr, w // nr, nr)
+    return np.asarray(p.reshape(shape).mean(axis=(-3, -1), dtype=np.float32))
+
+
+@dataclass
+class Windows:
+    """Stacked windows.
+
+    Attributes:
+        x: (N, nf, H, W) float32 degC, not normalised.
+        y: (N,) float32 labels (deg/s).
+        start: (N,) row of each window's first frame in the source ``Frames``.
+        acquisition: (N,) index into the source's ``acquisition_ids``.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    start: np.ndarray
+    acquisition: np.ndarray
+
+
+def make_windows(frames: Frames, nf: int, nr: int, rows: np.ndarray | None = None) -> Windows:
+    """All valid windows of ``frames`` (restricted to ``rows``)."""
+    check_nf_nr(nf, nr)
+    if frames.pixels is None:
+        raise WindowError("windows need pixels: load the frames with pixels='celsius'")
+    starts = window_starts(frames, nf, rows)
+    small = downsample(frames.pixels, nr)
+    x = (
+        np.stack([small[starts + j] for j in range(nf)], axis=1)
+        if len(starts)
+        else np.zeros((0, nf, *small.shape[1:]), np.float32)
+    )
+    return Windows(
+        x=np.ascontiguousarray(x, dtype=np.float32),
+        y=frames.speed_dps[starts].astype(np.float32),
+        start=starts,
+        acquisition=frames.acquisition[starts],
+    )
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Per-window mean removed, then divided by ``scale`` (the training windows' std)."""
+
+    scale: float
+
+    @classmethod
+    def fit(cls, x: np.ndarray) -> Normalisation:
+        centred = x - x.mean(axis=(1, 2, 3), keepdims=True)
+        return cls(scale=float(centred.std()) or 1.0)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(
+            (x - x.mean(axis=(1, 2, 3), keepdims=True)) / self.scale, dtype=np.float32
+        )

@@ -1,0 +1,88 @@
+"""``todo eval`` and ``todo baseline``: predictions on a fold's held-out acquisition."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermal_odometry_cli.dataset.reader import Frames, load_frames
+from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.split import fold as get_fold
+from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
+from thermal_odometry_cli.evaluation.metrics import heading_errors, regression_metrics
+
+HORIZONS_S = (1.0, 10.0, 60.0)
+
+
+def _train_mean(data: Path, train: list[str], nf: int) -> float:
+    f = load_frames(data, acquisitions=train, pixels="none")
+    from thermal_odometry_cli.dataset.windows import window_starts
+
+    return float(np.mean(f.speed_dps[window_starts(f, nf)]))
+
+
+def predict(model: Any, scale: float, x: np.ndarray, batch: int = 1024) -> np.ndarray:
+    """Model predictions in deg/s for raw windows ``x`` (N, nf, H, W)."""
+    import torch
+
+    from thermal_odometry_cli.model.cnn import TARGET_SCALE
+
+    norm = Normalisation(scale)
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            xb = torch.from_numpy(norm.apply(x[i : i + batch]))
+            out.append(model(xb).numpy() * TARGET_SCALE)
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def _all_windows(frames: Frames, nf: int, nr: int) -> Windows:
+    """Windows at every frame (segments or not), for odometry."""
+    seg = frames.segment_id
+    frames.segment_id = np.zeros_like(seg)  # one segment: every frame, drops still split
+    try:
+        return make_windows(frames, nf, nr)
+    finally:
+        frames.segment_id = seg
+
+
+def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
+    """The metrics contract for a trained model on fold ``fold_k``'s test acquisition."""
+    from thermal_odometry_cli.model.cnn import count_parameters
+    from thermal_odometry_cli.training.fit import load_model
+
+    model, scale = load_model(checkpoint)
+    nf, nr = model.nf, model.nr
+    manifest = Manifest.read(data)
+    f = get_fold(manifest, fold_k)
+    frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
+    w = make_windows(frames, nf, nr)
+    pred = predict(model, scale, w.x)
+    s = manifest.sensor
+    result: dict[str, Any] = {
+        "fold": fold_k,
+        "test_acquisitions": list(f.test),
+        "nf": nf,
+        "nr": nr,
+        "params": count_parameters(model),
+        "model": "cnn",
+        **regression_metrics(
+            w.y,
+            pred,
+            train_mean=_train_mean(data, list(f.train), nf),
+            fov_x_deg=s.fov_deg[0],
+            fps=s.fps,
+        ),
+    }
+    # Rotational odometry: integrate the prediction at every frame of the test acquisition.
+    allw = _all_windows(frames, nf, nr)
+    every = np.full(len(frames), np.nan)
+    every[allw.start + nf // 2] = predict(model, scale, allw.x)
+    every = np.where(np.isnan(every), 0.0, every)
+    result["heading_rmse_deg"] = heading_errors(
+        every, frames.angle_deg.astype(np.float64), s.fps, HORIZONS_S
+    )
+    result["_plot"] = {"y": w.y.tolist(), "pred": pred.tolist()}
+    return result

@@ -1,0 +1,1 @@
+"""The paper's CNN and its loss (imports torch)."""

@@ -1,0 +1,310 @@
+"""``todo train``: the paper's recipe, one run directory per fold.
+
+Adam (lr 1e-3), batch 32, 40 epochs, the reverse Huber loss, target speed /
+200, a fixed seed. The windows of the training acquisitions live in memory as
+one tensor; each epoch draws a permutation from a seeded generator and slices
+batches out of it, with no per-sample Python work and no DataLoader.
+
+A run directory holds ``checkpoint.pt`` (weights, optimiser and generator
+state: written atomically after every epoch, loaded with
+``torch.load(weights_only=True)``, so loading never runs code) and
+``run.json`` (the full config, the normalisation, the data fingerprint, the
+per-epoch losses, the package version).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from thermal_odometry_cli import __version__
+from thermal_odometry_cli.dataset.files import atomic_write, atomic_write_text
+from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.errors import ThermalOdometryError
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FILE = "checkpoint.pt"
+RUN_FILE = "run.json"
+CHECKPOINT_FORMAT = "todo-checkpoint"
+
+
+class TrainingError(ThermalOdometryError):
+    """A training run that cannot start, resume or load."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (one fold).
+
+    Attributes:
+        data: Dataset directory (with folds: ``todo split``).
+        runs: Where run directories go.
+        nf: Frames per window (1..10).
+        nr: Resolution factor (1..4).
+        fold: Which fold (1..N).
+        epochs, batch_size, lr, seed: The recipe.
+        threads: Torch threads (default: the machine's cores).
+        resume: Continue an interrupted run instead of refusing it.
+    """
+
+    data: Path = Path("data")
+    runs: Path = Path("runs")
+    nf: int = 3
+    nr: int = 1
+    fold: int = 1
+    epochs: int = 40
+    batch_size: int = 32
+    lr: float = 1e-3
+    seed: int = 0
+    threads: int | None = None
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        from thermal_odometry_cli.dataset.windows import check_nf_nr
+
+        check_nf_nr(self.nf, self.nr)
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.fold < 1:
+            raise TrainingError("--epochs, --batch-size, --fold must be >= 1 and --lr > 0")
+
+    @property
+    def run_dir(self) -> Path:
+        return run_dir(self.runs, self.nf, self.nr, self.fold)
+
+    def recipe(self) -> dict[str, Any]:
+        """What makes two runs the same run (paths and resume left out)."""
+        return {k: v for k, v in asdict(self).items() if k not in ("data", "runs", "resume")}
+
+
+def run_dir(runs: Path, nf: int, nr: int, fold: int) -> Path:
+    """``runs/nf3-nr1/fold-4``."""
+    return Path(runs) / f"nf{nf}-nr{nr}" / f"fold-{fold}"
+
+
+def fingerprint(manifest: Manifest, acquisitions: list[str]) -> str:
+    """sha256 of what the run saw: the acquisitions' ids and their shards' sha256."""
+    used = [
+        [a.id, [s.sha256 for s in a.shards]] for a in manifest.acquisitions if a.id in acquisitions
+    ]
+    return hashlib.sha256(json.dumps(used).encode()).hexdigest()
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    epochs_done: int
+    losses: list[float] = field(default_factory=list)
+    n_windows: int = 0
+    params: int = 0
+    seconds: float = 0.0
+    skipped: bool = False
+
+
+def set_threads(threads: int | None) -> int:
+    import torch
+
+    n = threads or os.cpu_count() or 1
+    torch.set_num_threads(n)
+    return n
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Load a checkpoint without running any code in it.
+
+    Raises:
+        TrainingError: missing, not a todo checkpoint, or crafted to run code.
+    """
+    import pickle
+
+    import torch
+
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise TrainingError(f"no checkpoint at {path}") from None
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, AttributeError) as e:
+        raise TrainingError(
+            f"refusing {path}: it is not a plain-tensor todo checkpoint and loading it could "
+            f"run code ({str(e).splitlines()[0][:160]})"
+        ) from None
+    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+        raise TrainingError(f"{path} is not a todo checkpoint")
+    return obj
+
+
+def prepare(config: TrainConfig) -> tuple[Any, Any, Any, Manifest, list[str], list[str]]:
+    """The training windows (normalised), labels, normalisation, and the fold's split."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.split import fold
+    from thermal_odometry_cli.dataset.windows import Normalisation, make_windows
+
+    manifest = Manifest.read(config.data)
+    f = fold(manifest, config.fold)
+    frames = load_frames(config.data, acquisitions=list(f.train), pixels="celsius")
+    w = make_windows(frames, config.nf, config.nr)
+    if len(w.y) == 0:
+        raise TrainingError(f"fold {config.fold} has no training windows at Nf={config.nf}")
+    norm = Normalisation.fit(w.x)
+    return norm.apply(w.x), w.y, norm, manifest, list(f.train), list(f.test)
+
+
+def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
+    """Train one fold (or finish an interrupted run with ``resume``).
+
+    Raises:
+        TrainingError: the run exists (without ``resume``), or was made with
+            another recipe or other data.
+        DatasetError: no folds, or no such fold.
+    """
+    import torch
+
+    from thermal_odometry_cli.model.cnn import TARGET_SCALE, ThermalOdometryCNN, count_parameters
+    from thermal_odometry_cli.model.loss import berhu
+    from thermal_odometry_cli.progress import progress_bar
+
+    out = config.run_dir
+    x_np, y_np, norm, manifest, train_ids, test_ids = prepare(config)
+    fp = fingerprint(manifest, train_ids)
+    state: dict[str, Any] | None = None
+    losses: list[float] = []
+    if (out / RUN_FILE).exists():
+        info = json.loads((out / RUN_FILE).read_text())
+        same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
+        if info.get("epochs_done") == config.epochs and same:
+            return RunResult(
+                out, config.epochs, info["losses"], info["n_windows"], info["params"], skipped=True
+            )
+        if not config.resume:
+            raise TrainingError(
+                f"{out} holds a run already, not overwriting (use --resume to continue it, "
+                "or another --runs)"
+            )
+        if not same:
+            raise TrainingError(
+                f"{out} was trained with another recipe or on other data; cannot resume it"
+            )
+        state = load_checkpoint(out / CHECKPOINT_FILE)
+        losses = list(info["losses"])
+
+    threads = set_threads(config.threads)
+    torch.manual_seed(config.seed)
+    model = ThermalOdometryCNN(config.nf, config.nr)
+    try:
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
+    except (RuntimeError, TypeError):  # fused Adam needs a recent torch on CPU
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    gen = torch.Generator().manual_seed(config.seed)
+    start_epoch = 0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["generator"])
+        start_epoch = int(state["epoch"])
+    x = torch.from_numpy(x_np).contiguous(memory_format=torch.channels_last)
+    y = torch.from_numpy(y_np / TARGET_SCALE)
+    n = len(y)
+    out.mkdir(parents=True, exist_ok=True)
+    bar = progress_bar(
+        total=config.epochs, desc=f"train fold {config.fold}", unit="epoch", enabled=show_progress
+    )
+    bar.update(start_epoch)
+    t0 = time.perf_counter()
+    model.train()
+    for epoch in range(start_epoch, config.epochs):
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for i in range(0, n, config.batch_size):
+            idx = perm[i : i + config.batch_size]
+            opt.zero_grad(set_to_none=True)
+            loss = berhu(model(x[idx]), y[idx])
+            loss.backward()  # type: ignore[no-untyped-call]
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        losses.append(total / n)
+        bar.update(1)
+        bar.set_postfix_str(f"loss {losses[-1]:.5f}")
+        _save(
+            out,
+            config,
+            model,
+            opt,
+            gen,
+            epoch + 1,
+            losses,
+            norm.scale,
+            fp,
+            n,
+            train_ids,
+            test_ids,
+            threads,
+        )
+    bar.close()
+    return RunResult(
+        out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
+    )
+
+
+def _save(
+    out: Path,
+    config: TrainConfig,
+    model: Any,
+    opt: Any,
+    gen: Any,
+    epoch: int,
+    losses: list[float],
+    scale: float,
+    fp: str,
+    n: int,
+    train_ids: list[str],
+    test_ids: list[str],
+    threads: int,
+) -> None:
+    import torch
+
+    from thermal_odometry_cli.model.cnn import count_parameters
+
+    ckpt = {
+        "format": CHECKPOINT_FORMAT,
+        "version": 1,
+        "nf": config.nf,
+        "nr": config.nr,
+        "norm_scale": scale,
+        "epoch": epoch,
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "generator": gen.get_state(),
+    }
+    atomic_write(out / CHECKPOINT_FILE, lambda f: torch.save(ckpt, f))
+    info = {
+        "software": f"thermal-odometry-cli {__version__}",
+        "torch": torch.__version__,
+        "recipe": config.recipe(),
+        "data": str(config.data),
+        "data_fingerprint": fp,
+        "train_acquisitions": train_ids,
+        "test_acquisitions": test_ids,
+        "normalisation": {"per_window_mean_removed": True, "scale": scale},
+        "n_windows": n,
+        "params": count_parameters(model),
+        "threads": threads,
+        "epochs_done": epoch,
+        "losses": losses,
+    }
+    atomic_write_text(out / RUN_FILE, json.dumps(info, indent=2) + "\n")
+
+
+def load_model(checkpoint: Path) -> tuple[Any, float]:
+    """A trained model (in eval mode) and its normalisation scale, from a checkpoint."""
+    from thermal_odometry_cli.model.cnn import ThermalOdometryCNN
+
+    ckpt = load_checkpoint(checkpoint)
+    model = ThermalOdometryCNN(int(ckpt["nf"]), int(ckpt["nr"]))
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    return model, float(ckpt["norm_scale"])
