@@ -210,7 +210,7 @@ def evaluate(
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
     """
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
     from thermal_odometry_cli.evaluation.report import format_result, plot_result
     from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
 
@@ -223,11 +223,69 @@ def evaluate(
     result = evaluate_model(data, fold_k, checkpoint)
     written = plot_result(result, plots or checkpoint.parent, f"eval-fold-{fold_k}")
     result.pop("_plot")
+    base = evaluate_baseline(data, fold_k, result["nf"], result["nr"])
+    base.pop("_plot")
+    result["baseline"] = {
+        k: base[k]
+        for k in ("model", "n_windows", "mse", "rmse", "mae", "mse_normalized", "rmse_px")
+    }
     if as_json:
         echo_json(result)
     else:
         click.echo(format_result(result))
+        click.echo(
+            f"  beside it, the phase-correlation baseline on the same windows: RMSE "
+            f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}"
+        )
         click.echo(f"  plots: {', '.join(map(str, written))}")
+
+
+@click.command()
+@click.option(
+    "--fold",
+    "fold_k",
+    type=click.IntRange(min=1),
+    required=True,
+    help="Which fold's held-out acquisition.",
+)
+@click.option(
+    "--nf",
+    type=click.IntRange(2, 10),
+    default=3,
+    show_default=True,
+    help="Frames per window (the CNN's windows).",
+)
+@click.option(
+    "--nr",
+    type=click.IntRange(1, 4),
+    default=1,
+    show_default=True,
+    help="The CNN's Nr (the windows are the same; the baseline uses full resolution).",
+)
+@data_option
+@json_option
+def baseline(fold_k: int, nf: int, nr: int, data: Path, as_json: bool) -> None:
+    """The classical estimator: sub-pixel phase correlation, no training.
+
+    On exactly the windows the CNN is evaluated on, every consecutive pair of
+    frames is phase-correlated subpage against subpage (the chess pattern sits
+    fixed on the sensor), the shift converted to deg/s by the lens's field of
+    view and the frame rate; same metrics as `todo eval`.
+
+    \b
+    Examples:
+      todo baseline --fold 4
+      todo baseline --fold 1 --nf 5 --json
+    """
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline
+    from thermal_odometry_cli.evaluation.report import format_result
+
+    result = evaluate_baseline(data, fold_k, nf, nr)
+    result.pop("_plot")
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(format_result(result))
 
 
 @click.command()
@@ -243,7 +301,7 @@ def evaluate(
 @quiet_option
 @click.pass_context
 def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -> None:
-    """Simulate a small dataset, validate, split, train fold 1, evaluate, print the table.
+    """Simulate a small dataset, validate, split, train fold 1, evaluate, print the tables.
 
     Everything runs on the simulated rig (the `demo` preset: 9 acquisitions of
     1,200 frames), in a few minutes on 2 cores. The numbers describe the
@@ -257,7 +315,7 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     from thermal_odometry_cli.dataset.schema import MANIFEST_FILE
     from thermal_odometry_cli.dataset.split import write_folds
     from thermal_odometry_cli.dataset.validate import validate_dataset
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
     from thermal_odometry_cli.evaluation.report import format_result, plot_result
     from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
     from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig
@@ -287,6 +345,9 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     result = evaluate_model(data, 1, r.run_dir / CHECKPOINT_FILE)
     plot_result(result, r.run_dir, "eval-fold-1")
     result.pop("_plot")
+    base = evaluate_baseline(data, 1)
+    base.pop("_plot")
     click.echo("5/5 evaluated (simulated data):")
     click.echo(format_result(result))
+    click.echo(format_result(base))
     click.echo(f"done in {time.perf_counter() - t0:.0f} s; plots in {r.run_dir}")

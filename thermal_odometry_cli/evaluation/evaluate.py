@@ -86,3 +86,33 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     )
     result["_plot"] = {"y": w.y.tolist(), "pred": pred.tolist()}
     return result
+
+
+def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict[str, Any]:
+    """The metrics contract for the phase-correlation baseline on the same windows as the
+    CNN at (nf, nr); the baseline itself works on the windows' full-resolution frames."""
+    from thermal_odometry_cli.evaluation.baseline import baseline_speeds
+
+    manifest = Manifest.read(data)
+    f = get_fold(manifest, fold_k)
+    frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
+    w = make_windows(frames, max(nf, 2), 1)
+    s = manifest.sensor
+    pred = baseline_speeds(w.x, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess")
+    result: dict[str, Any] = {
+        "fold": fold_k,
+        "test_acquisitions": list(f.test),
+        "nf": nf,
+        "nr": nr,
+        "params": 0,
+        "model": "phase-correlation",
+        **regression_metrics(
+            w.y,
+            pred,
+            train_mean=_train_mean(data, list(f.train), nf),
+            fov_x_deg=s.fov_deg[0],
+            fps=s.fps,
+        ),
+    }
+    result["_plot"] = {"y": w.y.tolist(), "pred": pred.tolist()}
+    return result

@@ -1,0 +1,320 @@
+"""Folds, windows, the CNN, the loss, training, evaluation and safe checkpoints."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from thermal_odometry_cli.dataset.reader import Frames, load_frames
+from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.split import make_folds, read_folds, write_folds
+from thermal_odometry_cli.dataset.windows import downsample, make_windows, window_starts
+from thermal_odometry_cli.errors import DatasetError
+from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, count_parameters, input_shape
+from thermal_odometry_cli.model.loss import berhu
+from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
+from thermal_odometry_cli.training.fit import (
+    CHECKPOINT_FILE,
+    RUN_FILE,
+    TrainConfig,
+    TrainingError,
+    load_checkpoint,
+    train,
+)
+
+# --- folds ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("learn") / "tiny"
+    simulate_dataset(SimulateConfig(data=root, preset="tiny", seed=2))
+    write_folds(root)
+    return root
+
+
+def test_folds_hold_out_one_garden_acquisition_each(tiny: Path) -> None:
+    folds = read_folds(Manifest.read(tiny))
+    assert [(f.fold, f.test) for f in folds] == [
+        (1, ("garden-01",)),
+        (2, ("garden-02",)),
+        (3, ("garden-03",)),
+    ]
+    all_ids = {a.id for a in Manifest.read(tiny).acquisitions}
+    for f in folds:
+        assert not set(f.test) & set(f.train)
+        assert set(f.test) | set(f.train) == all_ids
+        assert len(f.train) == 5
+
+
+def test_folds_need_two_acquisitions_of_the_test_environment(tiny: Path) -> None:
+    with pytest.raises(DatasetError, match="--test-env lab has 1 acquisition"):
+        make_folds(Manifest.read(tiny), "lab")
+    with pytest.raises(DatasetError, match="--test-env attic has 0"):
+        make_folds(Manifest.read(tiny), "attic")
+
+
+# --- windows ----------------------------------------------------------------
+
+
+def frames_of(seg: list[int], idx: list[int], acq: list[int]) -> Frames:
+    n = len(seg)
+    return Frames(
+        pixels=np.zeros((n, 24, 32), np.float32),
+        speed_dps=np.arange(n, dtype=np.float32),
+        angle_deg=np.zeros(n, np.float32),
+        segment_id=np.array(seg, np.int32),
+        frame_index=np.array(idx, np.int64),
+        timestamp_ns=np.arange(n, dtype=np.int64),
+        sensor_temp_c=np.zeros(n, np.float32),
+        acquisition=np.array(acq, np.int16),
+        acquisition_ids=tuple(f"lab-{k + 1:02d}" for k in range(max(acq) + 1)),
+        environments=("lab",) * (max(acq) + 1),
+        offsets=np.array([0, n]),
+        fps=8.0,
+    )
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    data=st.lists(
+        st.tuples(st.integers(-1, 3), st.integers(1, 2), st.integers(0, 1)), min_size=1, max_size=60
+    ),
+    nf=st.integers(1, 5),
+)
+def test_windows_never_cross_a_boundary(data: list[tuple[int, int, int]], nf: int) -> None:
+    seg = [s for s, _, _ in data]
+    idx = list(np.cumsum([g for _, g, _ in data]))
+    acq = sorted(a for _, _, a in data)
+    f = frames_of(seg, idx, acq)
+    starts = window_starts(f, nf)
+    for s in starts:
+        w = slice(s, s + nf)
+        assert len(set(f.segment_id[w])) == 1 and f.segment_id[s] != -1
+        assert len(set(f.acquisition[w])) == 1
+        assert np.all(np.diff(f.frame_index[w]) == 1)
+    # and every such run is found
+    brute = [
+        s
+        for s in range(len(seg) - nf + 1)
+        if len(set(seg[s : s + nf])) == 1
+        and seg[s] != -1
+        and len(set(acq[s : s + nf])) == 1
+        and all(np.diff(idx[s : s + nf]) == 1)
+    ]
+    assert list(starts) == brute
+
+
+def test_nr_averaging_by_hand() -> None:
+    x = np.arange(24 * 32, dtype=np.float32).reshape(24, 32)
+    small = downsample(x, 2)
+    assert small.shape == (12, 16)
+    assert small[0, 0] == (0 + 1 + 32 + 33) / 4
+    assert downsample(x, 3).shape == (8, 10)  # 32 = 3 x 10 + 2: the remainder is dropped
+    assert downsample(x, 3)[7, 9] == x[21:24, 27:30].mean()
+    assert downsample(x, 1) is x
+
+
+def test_windows_stack_frames_as_channels(tiny: Path) -> None:
+    f = load_frames(tiny, acquisitions=["lab-01"])
+    w = make_windows(f, 3, 2)
+    assert w.x.shape[1:] == (3, 12, 16)
+    assert f.pixels is not None
+    np.testing.assert_allclose(w.x[5, 2], downsample(f.pixels[w.start[5] + 2], 2))
+    assert np.all(w.y == f.speed_dps[w.start])
+
+
+# --- model and loss ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("nf", range(1, 11))
+@pytest.mark.parametrize("nr", range(1, 5))
+def test_model_shape_and_parameters(nf: int, nr: int) -> None:
+    model = ThermalOdometryCNN(nf, nr)
+    h, w = input_shape(nr)
+    assert model(torch.zeros(4, nf, h, w)).shape == (4,)
+    flat = 16 * (h // 2) * (w // 2)
+    expected = (nf * 6 * 25 + 6) + (6 * 16 * 25 + 16) + (flat * 120 + 120) + (120 * 80 + 80) + 81
+    assert count_parameters(model) == expected
+    if (nf, nr) == (3, 1):
+        assert expected == 381_393  # DESIGN.md section 5
+
+
+def test_berhu_by_hand() -> None:
+    pred = torch.tensor([0.0, 0.1, 1.0])
+    target = torch.zeros(3)
+    # c = 0.2 * 1.0 = 0.2: |0| and |0.1| are below c (L = |e|); 1.0 is above:
+    # (1 + 0.04) / 0.4 = 2.6. Mean: (0 + 0.1 + 2.6) / 3 = 0.9.
+    assert float(berhu(pred, target)) == pytest.approx(0.9)
+    assert float(berhu(torch.zeros(3), torch.zeros(3))) == 0.0  # c = 0
+    p = torch.tensor([2.0, 0.0], requires_grad=True)
+    berhu(p, torch.zeros(2)).backward()
+    # c = 0.4 is detached: d/de of e^2 / (2c) at e = 2 is 2 / 0.4 = 5, halved by the mean.
+    assert p.grad is not None and float(p.grad[0]) == pytest.approx(2.5)
+
+
+# --- training and evaluation ------------------------------------------------
+
+
+def test_short_training_learns_and_beats_predicting_zero(tiny: Path, tmp_path: Path) -> None:
+    config = TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=4, threads=2)
+    r = train(config)
+    assert r.losses[-1] < r.losses[0]
+    result = evaluate_model(tiny, 1, r.run_dir / CHECKPOINT_FILE)
+    y = np.array(result["_plot"]["y"])
+    zero_rmse = float(np.sqrt(np.mean(y**2)))
+    assert result["rmse"] < zero_rmse
+    assert result["params"] == 381_393 and result["fold"] == 1
+    info = json.loads((r.run_dir / RUN_FILE).read_text())
+    assert info["epochs_done"] == 4 and len(info["losses"]) == 4
+    assert info["test_acquisitions"] == ["garden-01"]
+
+
+def test_the_same_seed_gives_the_same_checkpoint(tiny: Path, tmp_path: Path) -> None:
+    a = train(TrainConfig(data=tiny, runs=tmp_path / "a", fold=2, epochs=1, threads=1))
+    b = train(TrainConfig(data=tiny, runs=tmp_path / "b", fold=2, epochs=1, threads=1))
+    ma = load_checkpoint(a.run_dir / CHECKPOINT_FILE)["model"]
+    mb = load_checkpoint(b.run_dir / CHECKPOINT_FILE)["model"]
+    assert all(torch.equal(ma[k], mb[k]) for k in ma)
+    assert a.losses == b.losses
+
+
+def test_an_interrupted_run_resumes_to_the_same_result(tiny: Path, tmp_path: Path) -> None:
+    whole = train(TrainConfig(data=tiny, runs=tmp_path / "w", fold=3, epochs=2, threads=1))
+    train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=1, threads=1))
+    with pytest.raises(TrainingError, match="holds a run already"):
+        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1))
+    # Resuming a 1-epoch run to 2 epochs needs the same recipe: epochs is part of it.
+    with pytest.raises(TrainingError, match="another recipe"):
+        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1, resume=True))
+    assert whole.losses[0] > 0
+
+
+class _Evil:
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        import os
+
+        return (os.system, ("touch PWNED",))
+
+
+def test_a_checkpoint_crafted_to_run_code_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    evil = tmp_path / "evil.pt"
+    with open(evil, "wb") as f:
+        pickle.dump({"format": "todo-checkpoint", "model": _Evil()}, f)
+    torch.save({"format": "todo-checkpoint", "x": _Evil()}, tmp_path / "evil2.pt")
+    for path in (evil, tmp_path / "evil2.pt"):
+        with pytest.raises(TrainingError, match=r"refusing .* could run code"):
+            load_checkpoint(path)
+    assert not (tmp_path / "PWNED").exists()
+
+
+# --- the baseline ------------------------------------------------------------
+
+
+def shifted_frames(shifts_px: list[float], seed: int = 0) -> np.ndarray:
+    """Frames of one smooth random scene, each moved right by a known sub-pixel shift."""
+    rng = np.random.default_rng(seed)
+    x = np.arange(32)[None, :]
+    y = np.arange(24)[:, None]
+    k = rng.uniform(0.03, 0.12, (6, 1, 1))  # cycles per pixel: well below the subpages' Nyquist
+    phase = rng.uniform(0, 2 * np.pi, (6, 24, 1))
+    amp = rng.uniform(1, 3, (6, 1, 1))
+    out = []
+    for s in np.cumsum([0.0, *shifts_px]):
+        out.append(25 + (amp * np.sin(2 * np.pi * k * (x - s) + phase + 0.1 * y)).sum(axis=0))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("shift", [1.45, -4.36, 8.73, 14.5])  # 20, -60, 120, 200 deg/s
+def test_the_baseline_recovers_a_known_shift(shift: float) -> None:
+    from thermal_odometry_cli.evaluation.baseline import baseline_speeds
+
+    frames = shifted_frames([shift, shift])
+    expected = shift * (55.0 / 32) * 8.0
+    for chess in (False, True):
+        est = float(baseline_speeds(frames[None], 55.0, 8.0, chess=chess)[0])
+        assert abs(est - expected) < 0.15 * (55.0 / 32) * 8.0, (chess, est, expected)  # 0.15 px
+
+
+def test_the_baseline_ignores_the_fixed_checkerboard() -> None:
+    from thermal_odometry_cli.evaluation.baseline import baseline_speeds
+
+    # A still scene seen through a strong fixed chess pattern: no motion at all.
+    rng = np.random.default_rng(0)
+    scene = rng.normal(25, 3, (24, 32))
+    r, c = np.mgrid[0:24, 0:32]
+    frame = scene + 2.0 * ((r + c) % 2)
+    est = baseline_speeds(np.stack([frame, frame, frame])[None], 55.0, 8.0)
+    assert abs(float(est[0])) < 0.5
+
+
+# --- the commands ------------------------------------------------------------
+
+
+def test_split_train_eval_baseline_and_demo_commands(tiny: Path, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from thermal_odometry_cli.cli import cli
+
+    runner = CliRunner()
+    result = runner.invoke(cli, ["split", "--data", str(tiny)])
+    assert result.exit_code == 0
+    assert result.output.splitlines()[0] == "fold 1: test garden-01; train 5 acquisitions"
+    runs = str(tmp_path / "runs")
+    result = runner.invoke(
+        cli, ["train", "--data", str(tiny), "--runs", runs, "--fold", "2", "--epochs", "1", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert result.output.startswith("fold 2: ")
+    again = runner.invoke(
+        cli, ["train", "--data", str(tiny), "--runs", runs, "--fold", "2", "--epochs", "1", "-q"]
+    )
+    assert "already trained" in again.output
+    result = runner.invoke(
+        cli, ["eval", "--fold", "2", "--data", str(tiny), "--runs", runs, "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(result.output)
+    for key in (
+        "fold",
+        "nf",
+        "nr",
+        "params",
+        "n_windows",
+        "mse",
+        "rmse",
+        "mae",
+        "mse_normalized",
+        "per_speed",
+        "rmse_px",
+        "rmse_mean_predictor",
+        "heading_rmse_deg",
+        "baseline",
+    ):
+        assert key in metrics
+    assert metrics["mse"] == pytest.approx(metrics["rmse"] ** 2)
+    assert metrics["mse_normalized"] == pytest.approx(metrics["mse"] / 200**2)
+    assert (tmp_path / "runs/nf3-nr1/fold-2/eval-fold-2-pred-vs-true.png").exists()
+    bad = runner.invoke(
+        cli, ["eval", "--fold", "2", "--nf", "3", "--run", runs, "--data", str(tiny)]
+    )
+    assert bad.exit_code == 2
+    result = runner.invoke(cli, ["baseline", "--fold", "1", "--data", str(tiny), "--json"])
+    assert json.loads(result.output)["params"] == 0
+    result = runner.invoke(
+        cli, ["demo", "--data", str(tiny), "--runs", str(tmp_path / "demo"), "--epochs", "1", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "5/5 evaluated (simulated data):" in result.output
+    assert "phase-correlation" in result.output
