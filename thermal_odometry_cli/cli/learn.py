@@ -210,8 +210,8 @@ def evaluate(
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
     """
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
-    from thermal_odometry_cli.evaluation.report import format_result, plot_result
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
+    from thermal_odometry_cli.evaluation.report import format_result
     from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
 
     chosen = [o for o in (run, checkpoint) if o is not None]
@@ -220,11 +220,8 @@ def evaluate(
     if checkpoint is None:
         directory = run or run_dir(runs, nf or 3, nr or 1, fold_k)
         checkpoint = directory / CHECKPOINT_FILE
-    result = evaluate_model(data, fold_k, checkpoint)
-    written = plot_result(result, plots or checkpoint.parent, f"eval-fold-{fold_k}")
-    result.pop("_plot")
-    base = evaluate_baseline(data, fold_k, result["nf"], result["nr"])
-    base.pop("_plot")
+    plots = plots or checkpoint.parent
+    result, base = evaluate_with_baseline(data, fold_k, checkpoint, plots)
     result["baseline"] = {
         k: base[k]
         for k in ("model", "n_windows", "mse", "rmse", "mae", "mse_normalized", "rmse_px")
@@ -237,7 +234,7 @@ def evaluate(
             f"  beside it, the phase-correlation baseline on the same windows: RMSE "
             f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}"
         )
-        click.echo(f"  plots: {', '.join(map(str, written))}")
+        click.echo(f"  plots: {plots}/eval-fold-{fold_k}-*.png")
 
 
 @click.command()
@@ -315,8 +312,8 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     from thermal_odometry_cli.dataset.schema import MANIFEST_FILE
     from thermal_odometry_cli.dataset.split import write_folds
     from thermal_odometry_cli.dataset.validate import validate_dataset
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
-    from thermal_odometry_cli.evaluation.report import format_result, plot_result
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
+    from thermal_odometry_cli.evaluation.report import format_result
     from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
     from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig
     from thermal_odometry_cli.training.fit import train as run_train
@@ -342,11 +339,7 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     click.echo(
         f"4/5 trained fold 1: {r.n_windows} windows, loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f}"
     )
-    result = evaluate_model(data, 1, r.run_dir / CHECKPOINT_FILE)
-    plot_result(result, r.run_dir, "eval-fold-1")
-    result.pop("_plot")
-    base = evaluate_baseline(data, 1)
-    base.pop("_plot")
+    result, base = evaluate_with_baseline(data, 1, r.run_dir / CHECKPOINT_FILE, r.run_dir)
     click.echo("5/5 evaluated (simulated data):")
     click.echo(format_result(result))
     click.echo(format_result(base))

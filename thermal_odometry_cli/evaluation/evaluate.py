@@ -9,6 +9,7 @@ import numpy as np
 
 from thermal_odometry_cli.dataset.reader import Frames, load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
 from thermal_odometry_cli.evaluation.metrics import heading_errors, regression_metrics
@@ -48,6 +49,37 @@ def _all_windows(frames: Frames, nf: int, nr: int) -> Windows:
         frames.segment_id = seg
 
 
+def _result(
+    data: Path,
+    manifest: Manifest,
+    f: Fold,
+    nf: int,
+    nr: int,
+    params: int,
+    model: str,
+    y: np.ndarray,
+    pred: np.ndarray,
+) -> dict[str, Any]:
+    """The metrics contract for predictions ``pred`` of labels ``y`` on fold ``f``."""
+    s = manifest.sensor
+    return {
+        "fold": f.fold,
+        "test_acquisitions": list(f.test),
+        "nf": nf,
+        "nr": nr,
+        "params": params,
+        "model": model,
+        **regression_metrics(
+            y,
+            pred,
+            train_mean=_train_mean(data, list(f.train), nf),
+            fov_x_deg=s.fov_deg[0],
+            fps=s.fps,
+        ),
+        "_plot": {"y": y.tolist(), "pred": pred.tolist()},
+    }
+
+
 def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     """The metrics contract for a trained model on fold ``fold_k``'s test acquisition."""
     from thermal_odometry_cli.model.cnn import count_parameters
@@ -61,21 +93,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     w = make_windows(frames, nf, nr)
     pred = predict(model, scale, w.x)
     s = manifest.sensor
-    result: dict[str, Any] = {
-        "fold": fold_k,
-        "test_acquisitions": list(f.test),
-        "nf": nf,
-        "nr": nr,
-        "params": count_parameters(model),
-        "model": "cnn",
-        **regression_metrics(
-            w.y,
-            pred,
-            train_mean=_train_mean(data, list(f.train), nf),
-            fov_x_deg=s.fov_deg[0],
-            fps=s.fps,
-        ),
-    }
+    result = _result(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred)
     # Rotational odometry: integrate the prediction at every frame of the test acquisition.
     allw = _all_windows(frames, nf, nr)
     every = np.full(len(frames), np.nan)
@@ -84,7 +102,6 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     result["heading_rmse_deg"] = heading_errors(
         every, frames.angle_deg.astype(np.float64), s.fps, HORIZONS_S
     )
-    result["_plot"] = {"y": w.y.tolist(), "pred": pred.tolist()}
     return result
 
 
@@ -99,20 +116,18 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict
     w = make_windows(frames, max(nf, 2), 1)
     s = manifest.sensor
     pred = baseline_speeds(w.x, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess")
-    result: dict[str, Any] = {
-        "fold": fold_k,
-        "test_acquisitions": list(f.test),
-        "nf": nf,
-        "nr": nr,
-        "params": 0,
-        "model": "phase-correlation",
-        **regression_metrics(
-            w.y,
-            pred,
-            train_mean=_train_mean(data, list(f.train), nf),
-            fov_x_deg=s.fov_deg[0],
-            fps=s.fps,
-        ),
-    }
-    result["_plot"] = {"y": w.y.tolist(), "pred": pred.tolist()}
-    return result
+    return _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
+
+
+def evaluate_with_baseline(
+    data: Path, fold_k: int, checkpoint: Path, plots: Path
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The CNN's and the baseline's metrics on fold ``fold_k``, the CNN's plots in ``plots``."""
+    from thermal_odometry_cli.evaluation.report import plot_result
+
+    result = evaluate_model(data, fold_k, checkpoint)
+    plot_result(result, plots, f"eval-fold-{fold_k}")
+    base = evaluate_baseline(data, fold_k, result["nf"], result["nr"])
+    for r in (result, base):
+        r.pop("_plot")
+    return result, base
