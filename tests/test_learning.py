@@ -187,15 +187,36 @@ def test_the_same_seed_gives_the_same_checkpoint(tiny: Path, tmp_path: Path) -> 
     assert a.losses == b.losses
 
 
-def test_an_interrupted_run_resumes_to_the_same_result(tiny: Path, tmp_path: Path) -> None:
+def test_an_interrupted_run_resumes_to_the_same_result(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import thermal_odometry_cli.training.fit as fit
+
     whole = train(TrainConfig(data=tiny, runs=tmp_path / "w", fold=3, epochs=2, threads=1))
-    train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=1, threads=1))
+    real_save = fit._save
+    calls = []
+
+    def save_then_die(*args: object, **kw: object) -> None:
+        real_save(*args, **kw)  # type: ignore[arg-type]
+        calls.append(1)
+        raise KeyboardInterrupt  # Ctrl-C right after the first epoch was saved
+
+    monkeypatch.setattr(fit, "_save", save_then_die)
+    config = TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1)
+    with pytest.raises(KeyboardInterrupt):
+        train(config)
+    monkeypatch.setattr(fit, "_save", real_save)
     with pytest.raises(TrainingError, match="holds a run already"):
-        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1))
-    # Resuming a 1-epoch run to 2 epochs needs the same recipe: epochs is part of it.
+        train(config)
+    resumed = train(
+        TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1, resume=True)
+    )
+    assert resumed.losses == whole.losses
+    a = load_checkpoint(whole.run_dir / CHECKPOINT_FILE)["model"]
+    b = load_checkpoint(resumed.run_dir / CHECKPOINT_FILE)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(TrainingError, match="another recipe"):
-        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1, resume=True))
-    assert whole.losses[0] > 0
+        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=3, threads=1, resume=True))
 
 
 class _Evil:
