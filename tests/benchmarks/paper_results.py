@@ -50,7 +50,8 @@ def main() -> None:
         )
         rows.append((f.fold, f.test[0], cnn, base))
     print(
-        "| fold | held out | windows | CNN RMSE (deg/s) | CNN normalised MSE | baseline RMSE (deg/s) | baseline normalised MSE |"
+        "| fold | held out | windows | CNN RMSE (deg/s) | CNN normalised MSE "
+        "| baseline RMSE (deg/s) | baseline normalised MSE |"
     )
     print("|---|---|---|---|---|---|---|")
     for k, test, c, b in rows:
