@@ -340,3 +340,13 @@ def test_split_train_eval_baseline_and_demo_commands(tiny: Path, tmp_path: Path)
     assert result.exit_code == 0, result.output
     assert "5/5 evaluated (simulated data):" in result.output
     assert "phase-correlation" in result.output
+
+
+def test_eval_refuses_a_run_on_acquisitions_it_trained_on(tiny: Path, tmp_path: Path) -> None:
+    r = train(TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=1, threads=1))
+    with pytest.raises(TrainingError, match="was trained on garden-02, which this fold holds out"):
+        evaluate_model(tiny, 2, r.run_dir / CHECKPOINT_FILE)
+    text = tmp_path / "notes.pt"
+    text.write_text("hello")
+    with pytest.raises(TrainingError, match="refusing"):
+        load_checkpoint(text)

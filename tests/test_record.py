@@ -16,7 +16,7 @@ from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.validate import validate_dataset
 from thermal_odometry_cli.rig.camera import CameraError
-from thermal_odometry_cli.rig.record import RecordConfig, record
+from thermal_odometry_cli.rig.record import RecordConfig, RecordError, record
 from thermal_odometry_cli.rig.servo import ServoError
 from thermal_odometry_cli.sim.devices import EmulatedRig, Faults, RigWorld
 from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
@@ -168,3 +168,61 @@ def test_a_stalled_camera_leaves_a_gap_and_the_recording_goes_on(tmp_path: Path)
     assert report.errors == []
     assert [p.code for p in report.warnings] == ["frame-drops"]
     assert result.dropped >= 20  # type: ignore[attr-defined]  # 3 s at 8 fps
+
+
+def test_resume_numbers_its_segments_after_the_old_ones(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from thermal_odometry_cli.dataset.writer import AcquisitionWriter
+
+    speeds = (40.0, 80.0, 160.0)
+    real_append = AcquisitionWriter.append
+
+    def append_then_stop(self: AcquisitionWriter, batch: object) -> None:
+        real_append(self, batch)  # type: ignore[arg-type]
+        if self.frames_written + self.frames_buffered >= 90:
+            raise KeyboardInterrupt  # Ctrl-C during the 80 deg/s step
+
+    with EmulatedRig(RigWorld("garden", 4, 1), speedup=8) as rig:
+        config = RecordConfig(
+            tmp_path, "garden", rig.camera_path, rig.servo_path, speeds_dps=speeds, dwell_s=0.0
+        )
+        monkeypatch.setattr(AcquisitionWriter, "append", append_then_stop)
+        with pytest.raises(KeyboardInterrupt):
+            record(config)
+        monkeypatch.undo()
+        first = load_frames(tmp_path, pixels="none")
+        record(RecordConfig(**{**config.__dict__, "resume": True}))
+        with pytest.raises(RecordError, match="own schedule"):
+            record(RecordConfig(**{**config.__dict__, "resume": True, "speeds_dps": (40.0, 200.0)}))
+    assert validate_dataset(tmp_path).errors == []
+    after = load_frames(tmp_path, pixels="none")
+    new = after.segment_id[len(first) :]
+    assert new[new >= 0].min() > first.segment_id.max()  # the new session's segments are new
+
+
+def test_a_camera_port_answers_the_servo_probe_without_a_traceback(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from thermal_odometry_cli.cli import cli
+
+    with EmulatedRig(RigWorld("lab", 0, 1), speedup=4) as rig:
+        result = CliRunner().invoke(cli, ["rig", "ports", "--json", rig.camera_path])
+        assert result.exit_code == 0, result.output
+        assert '"kind": "camera"' in result.output
+        result = CliRunner().invoke(
+            cli,
+            [
+                "rig",
+                "capture",
+                "--camera",
+                rig.camera_path,
+                "--frames",
+                "2",
+                "--out",
+                "/nope/x.parquet",
+            ],
+        )
+        assert result.exit_code == 1 and result.output.startswith(
+            "Error: cannot write /nope/x.parquet"
+        )

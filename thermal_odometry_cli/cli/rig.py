@@ -102,7 +102,10 @@ def capture(
             "mean_c": round(float(np.mean([f.pixels for f in got])) / 100, 2),
         }
     if out is not None:
-        _save_capture(out, got)
+        try:
+            _save_capture(out, got)
+        except OSError as e:
+            raise click.ClickException(f"cannot write {out}: {e.strerror or e}") from None
         result["out"] = str(out)
     if as_json:
         echo_json(result)

@@ -80,6 +80,24 @@ def _result(
     }
 
 
+def _check_held_out(checkpoint: Path, test: list[str]) -> None:
+    """Refuse to evaluate a run on acquisitions it was trained on (its run.json says)."""
+    import json
+
+    from thermal_odometry_cli.training.fit import RUN_FILE, TrainingError
+
+    info_path = checkpoint.parent / RUN_FILE
+    if not info_path.exists():
+        return  # a bare checkpoint: nothing to check it against
+    seen = set(json.loads(info_path.read_text()).get("train_acquisitions", []))
+    leak = sorted(seen & set(test))
+    if leak:
+        raise TrainingError(
+            f"{checkpoint.parent} was trained on {', '.join(leak)}, which this fold holds out; "
+            "evaluate it on the fold it was trained for"
+        )
+
+
 def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     """The metrics contract for a trained model on fold ``fold_k``'s test acquisition."""
     from thermal_odometry_cli.model.cnn import count_parameters
@@ -89,6 +107,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     nf, nr = model.nf, model.nr
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k)
+    _check_held_out(checkpoint, list(f.test))
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     w = make_windows(frames, nf, nr)
     pred = predict(model, scale, w.x)

@@ -341,7 +341,8 @@ def detect_baud(url: str, timeout: float = 1.5) -> int:
         ser = _open_serial(url, baud)
         try:
             parser = FrameParser()
-            deadline = time.monotonic() + timeout
+            # At least 2.5 frames' time: one frame takes 1.6 s at 9600 baud.
+            deadline = time.monotonic() + max(timeout, 2.5 * FRAME_BYTES * 10 / baud)
             while time.monotonic() < deadline:
                 if parser.feed(ser.read(4096)):
                     return baud

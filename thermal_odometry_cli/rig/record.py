@@ -161,12 +161,24 @@ def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult
         if not mine:
             raise RecordError(f"no {config.environment} acquisition in {config.data} to resume")
         resume_id = mine[-1].id
+        if tuple(mine[-1].speeds_dps) != tuple(speeds):
+            raise RecordError(
+                f"{resume_id} was recorded with its own schedule "
+                f"({', '.join(f'{v:g}' for v in mine[-1].speeds_dps)} deg/s); resume it with "
+                "the same --speeds, or record a new acquisition"
+            )
         speeds = _remaining_speeds(config.data, resume_id, speeds)
         if not speeds:
             raise RecordError(
                 f"{resume_id} already covers every speed both ways; nothing to resume"
             )
     plan = _plan(config, fps, speeds)
+    if len(plan.steps()) > MAX_PLAN_STEPS:
+        raise RecordError(
+            f"the plan has {len(plan.steps())} speed steps; the controller queues at most "
+            f"{MAX_PLAN_STEPS}: use fewer --speeds"
+        )
+    _check_environment(config)
     _warm_up_writer()
 
     camera = GYCamera(config.camera, config.baud)
@@ -207,6 +219,25 @@ def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult
                     bar.close()
     finally:
         camera.close()
+
+
+MAX_PLAN_STEPS = 32  # the firmware's PLAN queue
+
+
+def _check_environment(config: RecordConfig) -> None:
+    """Refuse an environment the dataset does not know before moving anything."""
+    from thermal_odometry_cli.dataset.schema import ENVIRONMENTS, MANIFEST_FILE, Manifest
+    from thermal_odometry_cli.errors import DatasetMismatchError
+
+    known = (
+        Manifest.read(config.data).environments
+        if (config.data / MANIFEST_FILE).exists()
+        else ENVIRONMENTS
+    )
+    if config.environment not in known:
+        raise DatasetMismatchError(
+            f"unknown environment {config.environment!r}; this dataset has: {', '.join(known)}"
+        )
 
 
 def _warm_up_writer() -> None:
@@ -262,24 +293,35 @@ def _run(
     shown_step = 0
     end_s = run_s + plan.duration_s if config.frames is None else run_s + config.frames * period
 
-    prev_arrival: float | None = None
-    next_index = 0
+    # Frame numbering against an anchor: frame k arrives at t_ref + k periods, or
+    # later (reads are late, never early), so t_ref is the earliest anchor seen.
+    t_ref: float | None = None
+    seg_base = _next_segment(config, writer)
 
     def number(arrival_ctrl: float) -> int | None:
-        """The frame's index since RUN: the next one, or more after a gap in time.
-
-        Counting frames (rather than rounding each arrival to a time slot) keeps
-        the host's read jitter from ever giving two frames one index."""
-        nonlocal prev_arrival, next_index
-        if prev_arrival is None:
+        """The frame's index since RUN (a gap in the indices is a dropped frame)."""
+        nonlocal t_ref
+        if t_ref is None:
             start = arrival_ctrl - lat.transfer_s - period
             if start < run_s - period / 2:
                 return None  # exposed before RUN
-            next_index = round((start - run_s) / period)
-        else:
-            next_index += max(1, round((arrival_ctrl - prev_arrival) / period))
-        prev_arrival = arrival_ctrl
-        return next_index
+            t_ref = run_s + period + lat.transfer_s  # frame 0's arrival, if exposed at RUN
+        k = round((arrival_ctrl - t_ref) / period)
+        prev = pending[-1][0] if pending else last_index
+        if k <= prev:
+            # Two frames in one slot: the earlier one was read late and took the
+            # next slot; give it back if it is still waiting to be labelled.
+            if (
+                pending
+                and (len(pending) < 2 or pending[-2][0] < pending[-1][0] - 1)
+                and (pending[-1][0] - 1 > last_index)
+            ):
+                pending[-1] = (pending[-1][0] - 1, *pending[-1][1:])
+                k = max(k, pending[-1][0] + 1)
+            else:
+                k = prev + 1
+        t_ref = min(t_ref, arrival_ctrl - k * period)
+        return k
 
     while True:
         got = servo.poll()
@@ -315,25 +357,23 @@ def _run(
                 host_at_run = max(host_at_run, writer.last_timestamp_ns or 0)
             for f, a in zip(frames, arrivals, strict=True):
                 k = number(float(a))
-                if k is not None:
+                if k is not None and (config.frames is None or k < config.frames):
                     pending.append((k, float(a), f.pixels, f.ta))
-        # Label what the status lines already cover.
-        if pending and recent:
+        # Label what the status lines already cover (exposures placed by index).
+        if pending and recent and t_ref is not None:
             latest = recent[-1].ms / 1000
-            # Frames in order, while the statuses cover their exposure.
+            done = latest > end_s + 0.2
             n_ready = 0
-            while n_ready < len(pending) and pending[n_ready][1] - lat.transfer_s + 0.04 <= latest:
+            while n_ready < len(pending) and (
+                done or t_ref + pending[n_ready][0] * period - lat.transfer_s + 0.04 <= latest
+            ):
                 n_ready += 1
             ready, pending = pending[:n_ready], pending[n_ready:]
-            if config.frames is not None:
-                ready = [p for p in ready if p[0] < config.frames]
             if ready:
                 idx = np.array([p[0] for p in ready])
-                arrivals = np.array([p[1] for p in ready])
+                exposure = t_ref + idx * period - lat.transfer_s - period
                 status = status_arrays(list(recent), run_ms)
-                labels = label_frames(
-                    status, arrivals - lat.transfer_s - period - run_s, period, lat
-                )
+                labels = label_frames(status, exposure - run_s, period, lat)
                 writer.append(
                     FrameBatch(
                         pixels=np.stack([p[2] for p in ready]),
@@ -344,7 +384,9 @@ def _run(
                         sensor_temp=np.array([p[3] for p in ready]),
                         speed_dps=labels.speed_dps,
                         angle_deg=labels.angle_deg,
-                        segment_id=labels.segment_id,
+                        segment_id=np.where(
+                            labels.segment_id >= 0, labels.segment_id + seg_base, -1
+                        ).astype(np.int32),
                         frame_index=base_index + idx,
                     )
                 )
@@ -357,8 +399,8 @@ def _run(
             f"{(writer.frames_written + writer.frames_buffered) / max(elapsed, 1e-9):.1f} fps, "
             f"{st.bad_checksums} bad, {st.resyncs} resyncs"
         )
-        if recent and recent[-1].ms / 1000 > end_s + 0.2 and not pending:
-            break
+        if recent and recent[-1].ms / 1000 > end_s + 0.2:
+            break  # the plan is done; what was pending has just been written
         if config.frames is not None and last_index + 1 >= config.frames:
             break
     bar.update(len(step_ends) - shown_step)
@@ -373,6 +415,16 @@ def _run(
         reconnects=reconnects,
         seconds=time.monotonic() - started,
     )
+
+
+def _next_segment(config: RecordConfig, writer: AcquisitionWriter) -> int:
+    """The first segment id of this session: after those already in a resumed acquisition."""
+    if not writer.record.shards:
+        return 0
+    from thermal_odometry_cli.dataset.reader import load_frames
+
+    f = load_frames(config.data, acquisitions=[writer.record.id], pixels="none")
+    return int(f.segment_id.max(initial=-1)) + 1
 
 
 def _reconnect(camera: GYCamera, config: RecordConfig) -> None:

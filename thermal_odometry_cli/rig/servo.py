@@ -75,7 +75,11 @@ def parse_line(raw: bytes | str) -> str:
     Raises:
         ProtocolError: no checksum, or a wrong one.
     """
-    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else raw
+    try:
+        text = raw.decode("ascii") if isinstance(raw, bytes) else raw
+        text.encode("ascii")
+    except (UnicodeDecodeError, UnicodeEncodeError):
+        raise ProtocolError(f"not an ASCII protocol line: {raw[:40]!r}") from None
     text = text.strip()
     body, star, cs = text.rpartition("*")
     if not star or len(cs) != 2:
@@ -181,7 +185,17 @@ class ServoController:
             ServoError: the port cannot be opened, or nothing answers like our firmware.
         """
         self._ser = _open(self.url, SERVO_BAUD, 0.05)
-        reply = self.request("HELLO", "TODO-SERVO")
+        # An Uno or Nano resets when its port is opened (DTR) and spends about a
+        # second in its bootloader: ask again until the timeout, not just once.
+        deadline = time.monotonic() + self.timeout + 2.0
+        reply = None
+        while reply is None:
+            try:
+                reply = self._request_once("HELLO", "TODO-SERVO", min(0.5, self.timeout))
+            except ServoError:
+                if time.monotonic() >= deadline:
+                    raise
+
         parts = dict(p.split("=", 1) for p in reply.split()[2:] if "=" in p)
         try:
             self.info = ControllerInfo(
@@ -257,15 +271,18 @@ class ServoController:
         Raises:
             ServoError: an ``ERR`` reply, or no reply within the timeout.
         """
+        return self._request_once(body, expect, self.timeout)
+
+    def _request_once(self, body: str, expect: str, timeout: float) -> str:
         self._send(body)
-        for line in self.lines(self.timeout):
+        for line in self.lines(timeout):
             if line.startswith(expect):
                 return line
             if line.startswith("ERR"):
                 raise ServoError(f"the servo controller refused {body!r}: {line}")
         raise ServoError(
             f"no answer to {body.split()[0]} from a servo controller on {self.url} within "
-            f"{self.timeout:g} s; is it the controller's port, and is the todo firmware "
+            f"{timeout:g} s; is it the controller's port, and is the todo firmware "
             "flashed? (`todo rig ports`, `todo rig firmware`)"
         )
 

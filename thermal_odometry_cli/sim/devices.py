@@ -58,6 +58,7 @@ TERMIOS_BAUDS = {
 }
 FIRMWARE = "1.0.0-emulated"
 HOME_SPEED_DPS = 30.0
+MAX_STEPS = 32  # the firmware's queue
 
 
 @dataclass
@@ -435,7 +436,10 @@ class EmulatedRig:
                 return format_line("OK LIMITS")
             if words[0] == "PLAN" and len(words) == 3:
                 speed, passes = float(words[1]), int(words[2])
-                if not (0 < speed <= self.servo_params.max_speed_dps and passes >= 1):
+                if (
+                    not (0 < speed <= self.servo_params.max_speed_dps and passes >= 1)
+                    or len(self.queue) >= MAX_STEPS
+                ):
                     return format_line("ERR plan")
                 self.queue.append((speed, passes))
                 return format_line(f"OK PLAN {len(self.queue)}")
@@ -466,8 +470,10 @@ class EmulatedRig:
             )
         except SweepError as e:
             return format_line(f"ERR {e}")
-        run_at = math.ceil(v * self.fps) / self.fps  # the next camera frame boundary
         trace = simulate_servo(plan, self.servo_params, plan.duration_s + 2.0)
+        # The next camera frame boundary after now (not after the command arrived:
+        # computing the trace took time, and the camera must not have passed it).
+        run_at = (math.floor(self.now() * self.fps) + 2) / self.fps
         with self._lock:
             self.plan, self.trace, self.run_at, self.hold_from = plan, trace, run_at, None
             self.rest_angle = lo

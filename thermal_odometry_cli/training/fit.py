@@ -128,13 +128,23 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise TrainingError(f"no checkpoint at {path}") from None
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, AttributeError) as e:
+    except (
+        pickle.UnpicklingError,
+        RuntimeError,
+        EOFError,
+        ValueError,
+        AttributeError,
+        KeyError,
+    ) as e:
         raise TrainingError(
             f"refusing {path}: it is not a plain-tensor todo checkpoint and loading it could "
             f"run code ({str(e).splitlines()[0][:160]})"
         ) from None
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
         raise TrainingError(f"{path} is not a todo checkpoint")
+    missing = [k for k in ("nf", "nr", "norm_scale", "epoch", "model") if k not in obj]
+    if missing:
+        raise TrainingError(f"{path} is an incomplete todo checkpoint (no {', '.join(missing)})")
     return obj
 
 

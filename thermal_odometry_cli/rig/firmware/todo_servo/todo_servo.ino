@@ -8,7 +8,7 @@
 //   HELLO                 -> TODO-SERVO 1 fw=1.0.0 range=180 max=350
 //   LIMITS lo hi accel    -> OK LIMITS      (deg, deg, deg/s^2)
 //   PLAN speed passes     -> OK PLAN n      (queue a speed step; n queued)
-//   RUN                   -> OK RUN ms      (start the queue from the low limit)
+//   RUN                   -> OK RUN ms      (rest 0.5 s, then run the queue from the low limit)
 //   STOP                  -> OK STOP        (decelerate to rest, clear the queue)
 //   HOME                  -> OK HOME        (go to the low limit at 30 deg/s)
 //   QUERY                 -> a status line now
@@ -45,6 +45,7 @@ float target = 0, cruise = 0;    // end of the pass and its cruise speed (signed
 char phase = 'I';
 long passNo = -1;
 unsigned long lastTick = 0;
+int restTicks = 0;
 
 char line[64];
 int lineLen = 0;
@@ -94,34 +95,50 @@ bool nextPass() {
   return true;
 }
 
-// One 20 ms step of the trapezoid: accelerate towards the cruise speed, and
-// decelerate in time to stop exactly at the target.
+// One 20 ms step of the trapezoid: brake if moving away from the target,
+// accelerate towards the cruise speed, and decelerate in time to stop exactly
+// at the target.
 void tick(float dt) {
+  if (restTicks > 0) {  // RUN rests 0.5 s at the low limit (idle) before the first pass
+    if (--restTicks == 0 && !nextPass()) phase = 'I';
+    return;
+  }
   if (phase == 'I') return;
   float toGo = target - angle;
   float dir = toGo >= 0 ? 1 : -1;
-  float stopping = speed * speed / (2 * accel);
-  if (fabs(toGo) <= stopping + fabs(speed) * dt * 0.5) {
+  if (speed * dir < 0) {
+    // Moving away from the target (HOME or STOP while going the other way): brake.
     phase = 'D';
-    speed -= dir * accel * dt;
-    if (speed * dir <= 0 || fabs(toGo) < 0.01) {
-      angle = target;
-      speed = 0;
-      if (!nextPass()) phase = 'I';
-      return;
-    }
-  } else if (fabs(speed) < fabs(cruise)) {
-    phase = 'A';
-    speed += dir * accel * dt;
-    if (fabs(speed) >= fabs(cruise)) {
-      speed = cruise;
+    float dv = accel * dt;
+    speed = fabs(speed) <= dv ? 0 : speed + dir * dv;
+  } else {
+    float stopping = speed * speed / (2 * accel);
+    if (fabs(toGo) <= stopping + fabs(speed) * dt * 0.5) {
+      phase = 'D';
+      speed -= dir * accel * dt;
+      if (speed * dir <= 0 || fabs(toGo) < 0.01) {
+        angle = target;
+        speed = 0;
+        if (!nextPass()) phase = 'I';
+        return;
+      }
+    } else if (fabs(speed) < fabs(cruise)) {
+      phase = 'A';
+      speed += dir * accel * dt;
+      if (fabs(speed) >= fabs(cruise)) {
+        speed = dir * fabs(cruise);
+        phase = 'C';
+      }
+    } else {
       phase = 'C';
     }
-  } else {
-    phase = 'C';
   }
   angle += speed * dt;
-  angle = constrain(angle, min(lo, hi), max(lo, hi));
+  if (angle <= lo || angle >= hi) {  // never past a limit: stop there
+    angle = constrain(angle, lo, hi);
+    if ((angle == lo && speed < 0) || (angle == hi && speed > 0)) speed = 0;
+    if (speed == 0 && fabs(target - angle) < 0.01 && !nextPass()) phase = 'I';
+  }
 }
 
 void handle(char *body) {
@@ -149,24 +166,27 @@ void handle(char *body) {
     sprintf(reply, "OK PLAN %d", queued);
     sendLine(reply);
   } else if (strcmp(body, "RUN") == 0) {
+    if (queued == 0) { sendLine("ERR nothing planned"); return; }
     current = -1;
     passesLeft = 0;
     angle = lo;  // RUN starts from the low limit (HOME first)
+    speed = 0;
     lastTick = millis();
-    nextPass();
+    restTicks = 500 / TICK_MS;  // as SweepPlan.rest_s; then the first pass
+    phase = 'I';
     sprintf(reply, "OK RUN %lu", lastTick);
     sendLine(reply);
   } else if (strcmp(body, "STOP") == 0) {
-    queued = 0; current = -1; passesLeft = 0;
-    // Decelerate from here: aim just far enough to stop.
+    queued = 0; current = -1; passesLeft = 0; restTicks = 0;
+    // Decelerate from here: aim just far enough to stop, never past a limit.
     float dir = speed >= 0 ? 1 : -1;
-    target = angle + dir * speed * speed / (2 * accel);
+    target = constrain(angle + dir * speed * speed / (2 * accel), lo, hi);
     cruise = speed;
     if (speed == 0) phase = 'I';
     sendLine("OK STOP");
   } else if (strcmp(body, "HOME") == 0) {
-    queued = 0; current = -1; passesLeft = 0;
-    target = lo; cruise = angle > lo ? -30 : 30; phase = angle == lo ? 'I' : 'A';
+    queued = 0; current = -1; passesLeft = 0; restTicks = 0;
+    target = lo; cruise = -30; phase = (angle == lo && speed == 0) ? 'I' : 'A';
     sendLine("OK HOME");
   } else if (strcmp(body, "QUERY") == 0) {
     sendStatus(millis());
