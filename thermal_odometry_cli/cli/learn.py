@@ -17,6 +17,17 @@ from thermal_odometry_cli.cli.common import (
 )
 
 
+def fold_option(f: Any) -> Any:
+    """``--fold K``: which fold's held-out acquisition (eval, baseline)."""
+    return click.option(
+        "--fold",
+        "fold_k",
+        type=click.IntRange(min=1),
+        required=True,
+        help="Which fold's held-out acquisition.",
+    )(f)
+
+
 def runs_option(f: Any) -> Any:
     return click.option(
         "--runs",
@@ -150,13 +161,7 @@ def train(
 
 
 @click.command(name="eval")
-@click.option(
-    "--fold",
-    "fold_k",
-    type=click.IntRange(min=1),
-    required=True,
-    help="Which fold's held-out acquisition.",
-)
+@fold_option
 @click.option(
     "--nf",
     type=click.IntRange(1, 10),
@@ -238,13 +243,7 @@ def evaluate(
 
 
 @click.command()
-@click.option(
-    "--fold",
-    "fold_k",
-    type=click.IntRange(min=1),
-    required=True,
-    help="Which fold's held-out acquisition.",
-)
+@fold_option
 @click.option(
     "--nf",
     type=click.IntRange(2, 10),
