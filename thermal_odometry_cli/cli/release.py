@@ -1,0 +1,107 @@
+"""``todo release``, ``todo release init``, ``todo release verify``: the open dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from thermal_odometry_cli.cli.common import TodoGroup, data_option
+
+
+@click.group(cls=TodoGroup, invoke_without_command=True)
+@click.option("--version", "version", default=None, help="X.Y.Z (default: release.toml's).")
+@data_option
+@click.option(
+    "--config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("release.toml"),
+    show_default=True,
+    help="The curator's answers (`todo release init` writes a template).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("dist"),
+    show_default=True,
+)
+@click.pass_context
+def release(ctx: click.Context, version: str | None, data: Path, config: Path, out: Path) -> None:
+    """Package the dataset for release: card, datasheet, Croissant, checksums, archive.
+
+    Validates the dataset first (refusing an invalid one), then builds
+    OUT/NAME-X.Y.Z/ (the data, a Hugging Face dataset card, a datasheet with
+    every fact the data can answer, croissant.json, CITATION.cff, LICENSE,
+    SHA256SUMS) and OUT/NAME-X.Y.Z.tar.gz, byte-identical when rebuilt from
+    the same inputs (SOURCE_DATE_EPOCH, or the data's last acquisition, fixes
+    the time). A version is never overwritten.
+
+    \b
+    Examples:
+      todo release init
+      todo release --version 1.0.0
+      todo release verify dist/thermal-odometry-1.0.0.tar.gz
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    from thermal_odometry_cli.release.build import build_release
+
+    target, archive = build_release(data, version, config, out)
+    digest = (archive.parent / (archive.name + ".sha256")).read_text().split()[0]
+    click.echo(f"built {target}")
+    click.echo(f"archive {archive} sha256 {digest}")
+    click.echo(f"next: todo release verify {archive}")
+
+
+@release.command()
+@data_option
+@click.option(
+    "--config",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("release.toml"),
+    show_default=True,
+)
+def init(data: Path, config: Path) -> None:
+    """Write a release.toml template: the questions only the curator can answer.
+
+    Title, authors, contact, licence (CC-BY-4.0 by default), description,
+    funding, ethics and consent, intended and out-of-scope uses, maintenance:
+    each field commented with the question it answers. Refuses to overwrite.
+
+    \b
+    Examples:
+      todo release init
+      todo release init --config my-release.toml
+    """
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.release.config import write_template
+
+    Manifest.read(data)  # a clear error when there is no dataset to release
+    click.echo(f"wrote {write_template(config)}: answer its questions, then `todo release`")
+
+
+@release.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.pass_context
+def verify(ctx: click.Context, path: Path) -> None:
+    """Check a release archive or directory: exit 0 only when everything holds.
+
+    Extracts safely (refusing absolute paths, '..', links and devices),
+    checks every sha256, checks that the card, the datasheet, croissant.json
+    and the manifest agree on files and counts, and validates the data.
+
+    \b
+    Examples:
+      todo release verify dist/thermal-odometry-1.0.0.tar.gz
+      todo release verify dist/thermal-odometry-1.0.0
+    """
+    from thermal_odometry_cli.release.verify import verify_release
+
+    report = verify_release(path)
+    for p in report.problems:
+        click.echo(f"problem {p}")
+    if report.ok:
+        click.echo(f"ok: {path} verifies ({report.files} files)")
+    else:
+        click.echo(f"invalid: {len(report.problems)} problem(s) in {path}", err=True)
+    ctx.exit(0 if report.ok else 1)

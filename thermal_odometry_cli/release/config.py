@@ -1,0 +1,124 @@
+"""``release.toml``: what only the curator can say about a dataset release."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from thermal_odometry_cli.errors import ThermalOdometryError
+
+RELEASE_FILE = "release.toml"
+UNANSWERED = "*Not answered by the curator (release.toml).*"
+
+
+class ReleaseError(ThermalOdometryError):
+    """A release that cannot be built or does not verify."""
+
+
+TEMPLATE = """# release.toml: what only you, the curator, can say about this dataset.
+# `todo release` fills every fact the data can answer (counts, durations,
+# sensor settings, speeds, drops, simulated or recorded) by itself. Leave a
+# field empty ("") when you have no answer: the datasheet will say the
+# question is unanswered rather than invent one.
+
+# A short name: the release directory and archive are NAME-VERSION.
+name = "thermal-odometry"
+# The release's version (X.Y.Z); `todo release --version` overrides it.
+version = "0.1.0"
+# The title shown on the dataset card.
+title = "Rotational odometry with an ultra-low-resolution thermal camera"
+# Who made it: one entry per person, "Family, Given" or an organisation.
+authors = []
+# Who to write to about it (an e-mail address or a URL).
+contact = ""
+# The licence, as an SPDX identifier (CC-BY-4.0 is the usual one for data).
+license = "CC-BY-4.0"
+# Where it will be published (a URL), if known.
+url = ""
+# What is it, in a paragraph?
+description = ""
+# Motivation: for what purpose was the dataset created? Who funded it?
+purpose = ""
+funding = ""
+# Collection: who collected the data, and were they paid?
+collectors = ""
+# Ethics: was there an ethical review? Were people recorded, and did they consent?
+ethical_review = ""
+consent = ""
+# Uses: what is it for, and what should it not be used for?
+intended_uses = ""
+out_of_scope_uses = ""
+# Known biases, risks and limitations beyond those the data shows.
+limitations = ""
+# Maintenance: who hosts it, how will errata and new versions be handled?
+maintenance = ""
+# Anything else a user should know?
+other = ""
+"""
+
+
+@dataclass(frozen=True)
+class ReleaseConfig:
+    """The curator's answers (empty string: not answered)."""
+
+    name: str = "thermal-odometry"
+    version: str = "0.1.0"
+    title: str = "Rotational odometry with an ultra-low-resolution thermal camera"
+    authors: tuple[str, ...] = ()
+    contact: str = ""
+    license: str = "CC-BY-4.0"
+    url: str = ""
+    description: str = ""
+    purpose: str = ""
+    funding: str = ""
+    collectors: str = ""
+    ethical_review: str = ""
+    consent: str = ""
+    intended_uses: str = ""
+    out_of_scope_uses: str = ""
+    limitations: str = ""
+    maintenance: str = ""
+    other: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def answer(self, name: str) -> str:
+        """The curator's answer, or the unanswered marker."""
+        value = getattr(self, name)
+        return str(value).strip() or UNANSWERED
+
+    @classmethod
+    def read(cls, path: Path) -> ReleaseConfig:
+        """Read a release.toml.
+
+        Raises:
+            ReleaseError: missing, not TOML, or a value of the wrong type.
+        """
+        try:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ReleaseError(
+                f"no {path}: write one with `todo release init` and answer its questions"
+            ) from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise ReleaseError(f"{path} is not valid TOML: {e}") from None
+        known = {f.name for f in fields(cls)} - {"extra"}
+        kw: dict[str, Any] = {k: v for k, v in data.items() if k in known}
+        for k, v in kw.items():
+            if k == "authors":
+                if not (isinstance(v, list) and all(isinstance(a, str) for a in v)):
+                    raise ReleaseError(f"{path}: authors must be a list of names")
+                kw[k] = tuple(v)
+            elif not isinstance(v, str):
+                raise ReleaseError(f"{path}: {k} must be a string")
+        return cls(**kw, extra={k: v for k, v in data.items() if k not in known})
+
+
+def write_template(path: Path) -> Path:
+    """Write the commented template; refuses to overwrite."""
+    path = Path(path)
+    if path.exists():
+        raise ReleaseError(f"{path} exists already, not overwriting")
+    path.write_text(TEMPLATE, encoding="utf-8")
+    return path
