@@ -63,12 +63,17 @@ def verify_release(path: Path) -> VerifyReport:
     the data itself."""
     path = Path(path)
     if path.is_file():
-        tmp = tempfile.mkdtemp(prefix="todo-verify-")
-        root = safe_extract(path, Path(tmp))
-    elif path.is_dir():
-        root = path
-    else:
-        raise ReleaseError(f"no release at {path}")
+        # Extract into a fresh temporary directory, check there, and remove it.
+        with tempfile.TemporaryDirectory(prefix="todo-verify-") as tmp:
+            report = _verify_tree(safe_extract(path, Path(tmp)))
+        report.root = path
+        return report
+    if path.is_dir():
+        return _verify_tree(path)
+    raise ReleaseError(f"no release at {path}")
+
+
+def _verify_tree(root: Path) -> VerifyReport:
     report = VerifyReport(root)
     sums = root / "SHA256SUMS"
     if not sums.is_file():
