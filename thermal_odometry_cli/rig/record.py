@@ -109,7 +109,8 @@ class _Clock:
             self.samples.append((s.host_ns / 1e9, s.ms / 1000))
 
     def ready(self) -> bool:
-        return len(self.samples) >= 5
+        """Enough lines (half a second of them) for a fit that places frames to a slot."""
+        return len(self.samples) >= 25
 
     def to_ctrl(self, host_s: np.ndarray) -> np.ndarray:
         h = np.array([a for a, _ in self.samples])
@@ -294,8 +295,13 @@ def _run(
     end_s = run_s + plan.duration_s if config.frames is None else run_s + config.frames * period
 
     # Frame numbering against an anchor: frame k arrives at t_ref + k periods, or
-    # later (reads are late, never early), so t_ref is the earliest anchor seen.
+    # later (reads are late, never early). t_ref is a low quantile of the recent
+    # anchors (arrival - k periods), not their minimum: one frame placed too
+    # early by a young clock fit must not shift every later index.
     t_ref: float | None = None
+    nominal = run_s + period + lat.transfer_s  # frame 0's arrival, if exposed at RUN
+    anchors: deque[float] = deque(maxlen=64)
+    early: list[Any] = []  # frames read before the clock fit is ready
     seg_base = _next_segment(config, writer)
 
     def number(arrival_ctrl: float) -> int | None:
@@ -305,7 +311,7 @@ def _run(
             start = arrival_ctrl - lat.transfer_s - period
             if start < run_s - period / 2:
                 return None  # exposed before RUN
-            t_ref = run_s + period + lat.transfer_s  # frame 0's arrival, if exposed at RUN
+            t_ref = nominal
         k = round((arrival_ctrl - t_ref) / period)
         prev = pending[-1][0] if pending else last_index
         if k <= prev:
@@ -320,7 +326,8 @@ def _run(
                 k = max(k, pending[-1][0] + 1)
             else:
                 k = prev + 1
-        t_ref = min(t_ref, arrival_ctrl - k * period)
+        anchors.append(arrival_ctrl - k * period)
+        t_ref = max(nominal - period / 4, float(np.percentile(anchors, 10)))
         return k
 
     while True:
@@ -349,7 +356,12 @@ def _run(
             _reconnect(camera, config)
             reconnects += 1
             frames = []
-        if frames and clock.ready():
+        if frames and not clock.ready():
+            early += frames  # numbered once the clock fit can place them
+            frames = []
+        elif early and clock.ready():
+            frames, early = early + frames, []
+        if frames:
             arrivals = clock.to_ctrl(np.array([f.host_ns / 1e9 for f in frames]))
             if host_at_run is None:
                 host_at_run = int(frames[0].host_ns - (arrivals[0] - run_s) * 1e9)
