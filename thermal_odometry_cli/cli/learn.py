@@ -343,3 +343,80 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     click.echo(format_result(result))
     click.echo(format_result(base))
     click.echo(f"done in {time.perf_counter() - t0:.0f} s; plots in {r.run_dir}")
+
+
+@click.command()
+@click.option(
+    "--nf", "nf", default="2-7", show_default=True, help="Nf values at Nr=1 (A-B or a list)."
+)
+@click.option(
+    "--nr", "nr", default="1-3", show_default=True, help="Nr values at Nf=3 (A-B or a list)."
+)
+@click.option(
+    "--folds", default="all", show_default=True, help="'all' or a list of folds, e.g. 1,2."
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=40, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Runs side by side, one thread each.",
+)
+@data_option
+@runs_option
+@quiet_option
+@click.pass_context
+def sweep(
+    ctx: click.Context,
+    nf: str,
+    nr: str,
+    folds: str,
+    epochs: int,
+    seed: int,
+    jobs: int,
+    data: Path,
+    runs: Path,
+    quiet: bool,
+) -> None:
+    """The paper's ablations: Nf at Nr=1 and Nr at Nf=3, every fold; table and box plots.
+
+    By default Nf 2..7 at Nr 1 and Nr 1..3 at Nf 3 on every fold: 48
+    trainings. Finished runs (same recipe and data) are skipped and
+    interrupted ones resumed, so a sweep continues where it stopped. Writes
+    RUNS/sweep/results.csv, results.md (per run, and per configuration: MSE
+    quartiles and spread, median RMSE and normalised MSE, the baseline
+    beside them) and box-nf.png, box-nr.png.
+
+    \b
+    Examples:
+      todo sweep
+      todo sweep --nf 2-4 --nr 1 --folds 1,2 --epochs 10 --jobs 2
+    """
+    from thermal_odometry_cli.training.sweep import (
+        SweepConfig,
+        collect_results,
+        parse_range,
+        run_sweep,
+        write_results,
+    )
+
+    config = SweepConfig(
+        data=data,
+        runs=runs,
+        nf=tuple(parse_range(nf, 1, 10, "--nf")),
+        nr=tuple(parse_range(nr, 1, 4, "--nr")),
+        folds=None if folds == "all" else tuple(parse_range(folds, 1, 99, "--folds")),
+        epochs=epochs,
+        seed=seed,
+        jobs=jobs,
+    )
+    t0 = time.perf_counter()
+    grid = run_sweep(config, show_progress=not is_quiet(ctx, quiet))
+    rows = collect_results(data, runs, grid)
+    written = write_results(rows, runs / "sweep")
+    click.echo(
+        f"{len(grid)} runs in {time.perf_counter() - t0:.0f} s; "
+        f"wrote {', '.join(map(str, written))}"
+    )
