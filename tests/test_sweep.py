@@ -54,7 +54,7 @@ def test_sweep_resumes_and_matches_runs_trained_alone(tiny: Path, tmp_path: Path
     stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").rglob(RUN_FILE)}
     run_sweep(config)  # everything finished: nothing is retrained
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").rglob(RUN_FILE)} == stamps
-    # A run inside the sweep is the run trained alone with the same seed (one thread).
+    # A run inside the sweep is the run trained alone with the same seed (jobs=2: one thread).
     alone = train(
         TrainConfig(data=tiny, runs=tmp_path / "alone", nf=3, nr=1, fold=1, epochs=1, threads=1)
     )

@@ -7,8 +7,9 @@ Run on demand (not part of the test suite), on a quiet machine:
 
 Each run trains the CNN (Nf=3, Nr=1, batch 32) for one epoch on the same
 synthetic windows. Baseline: the runs one after the other, each a plain
-DataLoader loop with all cores. Sweep: the same runs, two at a time, each in
-its own process with one torch thread and todo's loop. Reports runs per
+DataLoader loop with all cores. Then the same runs with todo's loop, one by
+one with all cores (``--jobs 1``), and two at a time, each in its own process
+with one torch thread (``--jobs 2``). Reports runs per
 minute and the ratio, measured in the same run.
 """
 
@@ -50,14 +51,26 @@ def main() -> None:
     for _ in range(args.runs):
         plain(x, y, 1)
     serial = time.perf_counter() - t
+    from tests.benchmarks.bench_train import ours
+
+    t = time.perf_counter()
+    for _ in range(args.runs):
+        ours(x, y, 1)
+    ours_serial = time.perf_counter() - t
     t = time.perf_counter()
     with ProcessPoolExecutor(max_workers=2) as pool:
         list(pool.map(_ours_one_thread, [args.windows] * args.runs))
     parallel = time.perf_counter() - t
     print(f"{args.runs} runs of {args.windows} windows x 1 epoch")
     print(f"one by one, plain DataLoader loop, 2 threads: {serial:6.1f} s")
-    print(f"todo sweep's way, 2 processes x 1 thread:     {parallel:6.1f} s")
-    print(f"ratio: {serial / parallel:.2f}x")
+    print(
+        f"one by one, todo's loop, 2 threads (--jobs 1): {ours_serial:6.1f} s "
+        f"= {serial / ours_serial:.2f}x"
+    )
+    print(
+        f"2 processes x 1 thread, todo's loop (--jobs 2): {parallel:6.1f} s "
+        f"= {serial / parallel:.2f}x"
+    )
 
 
 if __name__ == "__main__":

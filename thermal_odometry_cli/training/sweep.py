@@ -3,9 +3,10 @@
 The runs are (Nf, Nr, fold) triples: by default the paper's two ablations,
 Nf 2..7 at Nr 1 and Nr 1..3 at Nf 3, on every fold (48 trainings). Each is an
 ordinary ``todo train`` run directory, so a finished run with the same recipe
-and data is skipped and a half-finished one resumes. ``jobs`` runs go side by
-side, each in its own process with one torch thread: on 2 cores that beats
-one process with two threads. The results (``results.csv``, ``results.md``,
+and data is skipped and a half-finished one resumes. With ``jobs`` > 1, that
+many runs go side by side, each in its own process with one torch thread; on
+this project's 2-core machine that measured no faster than one run at a time
+with both threads (docs/benchmarks.md), so the default is 1. The results (``results.csv``, ``results.md``,
 two box plots) are recomputed from the run directories every time.
 """
 
@@ -54,7 +55,7 @@ class SweepConfig:
     folds: tuple[int, ...] | None = None  # None: every fold
     epochs: int = 40
     seed: int = 0
-    jobs: int = 2
+    jobs: int = 1
 
     def grid(self, all_folds: list[int]) -> list[tuple[int, int, int]]:
         """The paper's two ablations: every Nf at Nr=1, and every Nr at Nf=3."""
@@ -68,8 +69,8 @@ class SweepConfig:
 
 
 def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
-    """Train one run in a worker process (one torch thread)."""
-    data, runs, nf, nr, fold, epochs, seed = args
+    """Train one run: with all cores alone, or with one thread beside other workers."""
+    data, runs, nf, nr, fold, epochs, seed, threads = args
     from thermal_odometry_cli.training.fit import TrainConfig, train
 
     r = train(
@@ -81,7 +82,7 @@ def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
             fold=fold,
             epochs=epochs,
             seed=seed,
-            threads=1,
+            threads=threads,
             resume=True,
         )
     )
@@ -96,7 +97,11 @@ def run_sweep(config: SweepConfig, *, show_progress: bool = False) -> list[tuple
 
     folds = [f.fold for f in read_folds(Manifest.read(config.data))]
     grid = config.grid(folds)
-    work = [(config.data, config.runs, nf, nr, k, config.epochs, config.seed) for nf, nr, k in grid]
+    threads = 1 if config.jobs > 1 else None
+    work = [
+        (config.data, config.runs, nf, nr, k, config.epochs, config.seed, threads)
+        for nf, nr, k in grid
+    ]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
     if config.jobs <= 1:
         for w in work:
