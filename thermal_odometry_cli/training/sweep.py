@@ -6,8 +6,9 @@ ordinary ``todo train`` run directory, so a finished run with the same recipe
 and data is skipped and a half-finished one resumes. With ``jobs`` > 1, that
 many runs go side by side, each in its own process with one torch thread; on
 this project's 2-core machine that measured no faster than one run at a time
-with both threads (docs/benchmarks.md), so the default is 1. The results (``results.csv``, ``results.md``,
-two box plots) are recomputed from the run directories every time.
+with both threads (docs/benchmarks.md), so the default is 1. The results
+(``results.csv``, ``results.md``, two box plots) are recomputed from the run
+directories every time.
 """
 
 from __future__ import annotations
