@@ -96,3 +96,14 @@ def quiet_option(f: F) -> F:
 def echo_json(obj: Any) -> None:
     """Print ``obj`` as one JSON document on stdout."""
     click.echo(json.dumps(obj, indent=2, sort_keys=False))
+
+
+def lens_option(f: F) -> F:
+    """``--lens BAB|BAA``: the MLX90640's lens (55 x 35 or 110 x 75 deg)."""
+    return click.option(
+        "--lens",
+        type=click.Choice(["BAB", "BAA"]),
+        default="BAB",
+        show_default=True,
+        help="BAB: 55 x 35 deg; BAA: 110 x 75 deg.",
+    )(f)

@@ -360,9 +360,9 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
 @click.option(
     "--jobs",
     type=click.IntRange(min=1),
-    default=2,
+    default=1,
     show_default=True,
-    help="Runs side by side, one thread each.",
+    help="Runs side by side, one thread each (1: one run at a time, all threads).",
 )
 @data_option
 @runs_option

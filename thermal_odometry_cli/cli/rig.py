@@ -14,8 +14,10 @@ from thermal_odometry_cli.cli.common import (
     echo_json,
     is_quiet,
     json_option,
+    lens_option,
     quiet_option,
 )
+from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
 
 
 @click.group(cls=TodoGroup)
@@ -200,7 +202,7 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
 @click.option(
     "--env",
     "environment",
-    type=click.Choice(["lab", "dining", "kitchen", "garden"]),
+    type=click.Choice(list(ENVIRONMENTS)),
     default="garden",
     show_default=True,
 )
@@ -330,7 +332,7 @@ def firmware(out: Path) -> None:
     default=None,
     help="Record exactly this many frames instead.",
 )
-@click.option("--lens", type=click.Choice(["BAB", "BAA"]), default="BAB", show_default=True)
+@lens_option
 @click.option(
     "--baud", type=int, default=460800, show_default=True, help="Camera baud rate (0: detect)."
 )

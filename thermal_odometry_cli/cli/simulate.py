@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from thermal_odometry_cli.cli.common import data_option, is_quiet, quiet_option
+from thermal_odometry_cli.cli.common import data_option, is_quiet, lens_option, quiet_option
 
 PRESET_NAMES = ("paper", "demo", "tiny")
 
@@ -30,13 +30,7 @@ PRESET_NAMES = ("paper", "demo", "tiny")
     show_default=True,
     help="Speed schedule: START:STOP:STEP or a list (deg/s).",
 )
-@click.option(
-    "--lens",
-    type=click.Choice(["BAB", "BAA"]),
-    default="BAB",
-    show_default=True,
-    help="BAB: 55 x 35 deg; BAA: 110 x 75 deg.",
-)
+@lens_option
 @click.option(
     "--noise-scale",
     type=click.FloatRange(min=0),
