@@ -14,13 +14,12 @@ from hypothesis import strategies as st
 
 from thermal_odometry_cli.dataset.reader import Frames, load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
-from thermal_odometry_cli.dataset.split import make_folds, read_folds, write_folds
+from thermal_odometry_cli.dataset.split import make_folds, read_folds
 from thermal_odometry_cli.dataset.windows import downsample, make_windows, window_starts
 from thermal_odometry_cli.errors import DatasetError
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
 from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, count_parameters, input_shape
 from thermal_odometry_cli.model.loss import berhu
-from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
 from thermal_odometry_cli.training.fit import (
     CHECKPOINT_FILE,
     RUN_FILE,
@@ -33,12 +32,9 @@ from thermal_odometry_cli.training.fit import (
 # --- folds ------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("learn") / "tiny"
-    simulate_dataset(SimulateConfig(data=root, preset="tiny", seed=2))
-    write_folds(root)
-    return root
+@pytest.fixture
+def tiny(tiny_with_folds: Path) -> Path:
+    return tiny_with_folds
 
 
 def test_folds_hold_out_one_garden_acquisition_each(tiny: Path) -> None:

@@ -8,9 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from thermal_odometry_cli.dataset.split import write_folds
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
-from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
 from thermal_odometry_cli.training.fit import (
     CHECKPOINT_FILE,
     RUN_FILE,
@@ -29,12 +27,9 @@ from thermal_odometry_cli.training.sweep import (
 )
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("sweep") / "tiny"
-    simulate_dataset(SimulateConfig(data=root, preset="tiny", seed=3))
-    write_folds(root)
-    return root
+@pytest.fixture
+def tiny(tiny_with_folds: Path) -> Path:
+    return tiny_with_folds
 
 
 def test_the_default_grid_is_the_papers_two_ablations() -> None:
