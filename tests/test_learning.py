@@ -150,7 +150,10 @@ def test_berhu_by_hand() -> None:
     # c = 0.2 * 1.0 = 0.2: |0| and |0.1| are below c (L = |e|); 1.0 is above:
     # (1 + 0.04) / 0.4 = 2.6. Mean: (0 + 0.1 + 2.6) / 3 = 0.9.
     assert float(berhu(pred, target)) == pytest.approx(0.9)
-    assert float(berhu(torch.zeros(3), torch.zeros(3))) == 0.0  # c = 0
+    z = torch.zeros(3, requires_grad=True)
+    zero = berhu(z, torch.zeros(3))  # c = 0: every error takes the |e| branch
+    zero.backward()
+    assert float(zero.detach()) == 0.0 and z.grad is not None and z.grad.tolist() == [0.0, 0.0, 0.0]
     p = torch.tensor([2.0, 0.0], requires_grad=True)
     berhu(p, torch.zeros(2)).backward()
     # c = 0.4 is detached: d/de of e^2 / (2c) at e = 2 is 2 / 0.4 = 5, halved by the mean.
@@ -213,6 +216,38 @@ def test_an_interrupted_run_resumes_to_the_same_result(
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(TrainingError, match="another recipe"):
         train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=3, threads=1, resume=True))
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cuda_asked_for_without_a_gpu_is_a_clear_error(tiny: Path, tmp_path: Path) -> None:
+    with pytest.raises(TrainingError, match=r"sees no CUDA GPU.*--device cpu or auto"):
+        train(TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=1, device="cuda"))
+    assert not (tmp_path / "nf3-nr1").exists()
+    with pytest.raises(TrainingError, match="--device must be one of"):
+        TrainConfig(device="tpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_training_on_cuda_matches_the_cpu_within_tolerance(tiny: Path, tmp_path: Path) -> None:
+    one = dict(data=tiny, fold=1, epochs=2, threads=1)
+    cpu = train(TrainConfig(runs=tmp_path / "cpu", device="cpu", **one))  # type: ignore[arg-type]
+    gpu = train(TrainConfig(runs=tmp_path / "gpu", device="cuda", **one))  # type: ignore[arg-type]
+    assert json.loads((gpu.run_dir / RUN_FILE).read_text())["device"] == "cuda"
+    assert gpu.losses == pytest.approx(cpu.losses, rel=1e-3)
+    a = evaluate_model(tiny, 1, cpu.run_dir / CHECKPOINT_FILE)
+    b = evaluate_model(tiny, 1, gpu.run_dir / CHECKPOINT_FILE)
+    assert b["rmse"] == pytest.approx(a["rmse"], rel=1e-2)
+
+
+def test_bf16_is_its_own_recipe_and_fp32_runs_stay_the_same_run(tiny: Path, tmp_path: Path) -> None:
+    fp32 = TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=2, threads=1)
+    assert "precision" not in fp32.recipe() and "device" not in fp32.recipe()
+    r = train(TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=2, threads=1, precision="bf16"))
+    info = json.loads((r.run_dir / RUN_FILE).read_text())
+    assert info["recipe"]["precision"] == "bf16" and info["device"] == "cpu"
+    assert r.losses[-1] < r.losses[0]
+    with pytest.raises(TrainingError, match="another recipe"):
+        train(TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=2, threads=1, resume=True))
 
 
 class _Evil:

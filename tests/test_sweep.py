@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,7 @@ from thermal_odometry_cli.training.fit import (
     train,
 )
 from thermal_odometry_cli.training.sweep import (
+    RunDone,
     SweepConfig,
     SweepError,
     collect_results,
@@ -56,11 +58,89 @@ def test_sweep_resumes_and_matches_runs_trained_alone(tiny: Path, tmp_path: Path
     a = load_checkpoint(alone.run_dir / CHECKPOINT_FILE)["model"]
     b = load_checkpoint(run_dir(config.runs, 3, 1, 1) / CHECKPOINT_FILE)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
-    # A half-finished run is redone: remove the record of a finished epoch count.
+    # A run removed is trained again.
     (run_dir(config.runs, 2, 1, 1) / RUN_FILE).unlink()
     (run_dir(config.runs, 2, 1, 1) / CHECKPOINT_FILE).unlink()
     run_sweep(config)
     assert (run_dir(config.runs, 2, 1, 1) / RUN_FILE).exists()
+
+
+def _interrupt_after_first_epoch(config: TrainConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Leave ``config``'s run half-finished, as a Ctrl-C after its first epoch would."""
+    import thermal_odometry_cli.training.fit as fit
+
+    real_save = fit._save
+
+    def save_then_die(*args: object, **kw: object) -> None:
+        real_save(*args, **kw)  # type: ignore[arg-type]
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fit, "_save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(config)
+    monkeypatch.setattr(fit, "_save", real_save)
+    assert json.loads((config.run_dir / RUN_FILE).read_text())["epochs_done"] == 1
+
+
+def test_a_half_finished_run_is_resumed_not_restarted(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    one = dict(data=tiny, nf=3, nr=1, fold=2, epochs=2, threads=1)
+    whole = train(TrainConfig(runs=tmp_path / "whole", **one))  # type: ignore[arg-type]
+    half = TrainConfig(runs=tmp_path / "runs", **one)  # type: ignore[arg-type]
+    _interrupt_after_first_epoch(half, monkeypatch)
+    events: list[RunDone] = []
+    config = SweepConfig(
+        data=tiny, runs=tmp_path / "runs", nf=(3,), nr=(1,), folds=(2,), epochs=2, jobs=2
+    )
+    run_sweep(config, on_run=events.append)
+    assert [(e.nf, e.nr, e.fold, e.skipped, e.done, e.total) for e in events] == [
+        (3, 1, 2, False, 1, 1)
+    ]
+    info = json.loads((half.run_dir / RUN_FILE).read_text())
+    assert info["epochs_done"] == 2 and info["losses"] == whole.losses
+    a = load_checkpoint(whole.run_dir / CHECKPOINT_FILE)["model"]
+    b = load_checkpoint(half.run_dir / CHECKPOINT_FILE)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _table(path: Path) -> list[dict[str, str]]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_the_ray_backend_gives_the_local_results_table(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ray = pytest.importorskip("ray")
+    common = dict(data=tiny, nf=(2, 3), nr=(1,), folds=(1,), epochs=2)
+    local = SweepConfig(runs=tmp_path / "local", jobs=2, **common)  # type: ignore[arg-type]
+    grid = run_sweep(local)
+    write_results(collect_results(tiny, local.runs, grid), tmp_path / "local-out")
+    on_ray = SweepConfig(runs=tmp_path / "ray", backend="ray", **common)  # type: ignore[arg-type]
+    # one run left half-finished first: the Ray sweep must resume it, not restart it
+    _interrupt_after_first_epoch(
+        TrainConfig(data=tiny, runs=on_ray.runs, nf=2, nr=1, fold=1, epochs=2, threads=1),
+        monkeypatch,
+    )
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        events: list[RunDone] = []
+        assert run_sweep(on_ray, on_run=events.append) == grid
+        assert sorted((e.nf, e.fold) for e in events) == [(2, 1), (3, 1)]
+        assert not any(e.skipped for e in events)
+        stamps = {p: p.stat().st_mtime_ns for p in on_ray.runs.rglob(RUN_FILE)}
+        again: list[RunDone] = []
+        run_sweep(on_ray, on_run=again.append)  # finished: nothing retrained on Ray either
+        assert all(e.skipped for e in again) and len(again) == 2
+        assert {p: p.stat().st_mtime_ns for p in on_ray.runs.rglob(RUN_FILE)} == stamps
+    finally:
+        ray.shutdown()
+    write_results(collect_results(tiny, on_ray.runs, grid), tmp_path / "ray-out")
+    assert _table(tmp_path / "ray-out" / "results.csv") == _table(
+        tmp_path / "local-out" / "results.csv"
+    )
 
 
 def test_results_are_recomputed_from_the_run_directories(tiny: Path, tmp_path: Path) -> None:

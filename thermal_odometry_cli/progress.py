@@ -59,3 +59,13 @@ def progress_bar(*, total: int, desc: str, unit: str = "it", enabled: bool = Tru
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
+
+
+def note(message: str) -> None:
+    """A line on stderr that does not break a bar being drawn there (tqdm redraws it below)."""
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        tqdm.write(message, file=sys.stderr)
+    else:
+        print(message, file=sys.stderr, flush=True)

@@ -38,6 +38,25 @@ def runs_option(f: Any) -> Any:
     )(f)
 
 
+def device_options(f: Any) -> Any:
+    """``--device`` and ``--precision`` (train, sweep)."""
+    f = click.option(
+        "--precision",
+        type=click.Choice(["fp32", "bf16"]),
+        default="fp32",
+        show_default=True,
+        help="fp32 is the paper's; bf16 autocast is faster on CPUs with AMX and on GPUs, "
+        "but not the same numerics (docs/sweep.md).",
+    )(f)
+    return click.option(
+        "--device",
+        type=click.Choice(["auto", "cpu", "cuda"]),
+        default="auto",
+        show_default=True,
+        help="Where to train; auto is CUDA when torch sees a GPU.",
+    )(f)
+
+
 @click.command()
 @data_option
 @click.option(
@@ -99,6 +118,7 @@ def _folds(data: Path, fold: str) -> list[int]:
     default=None,
     help="Torch threads (default: all cores).",
 )
+@device_options
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
 @runs_option
@@ -114,6 +134,8 @@ def train(
     lr: float,
     seed: int,
     threads: int | None,
+    device: str,
+    precision: str,
     resume: bool,
     data: Path,
     runs: Path,
@@ -132,6 +154,7 @@ def train(
       todo train --nf 3 --nr 1
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
+      todo train --fold 1 --device cuda
     """
     from thermal_odometry_cli.training.fit import TrainConfig
     from thermal_odometry_cli.training.fit import train as run_train
@@ -148,6 +171,8 @@ def train(
             lr=lr,
             seed=seed,
             threads=threads,
+            device=device,
+            precision=precision,
             resume=resume,
         )
         r = run_train(config, show_progress=not is_quiet(ctx, quiet))
@@ -364,6 +389,20 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     show_default=True,
     help="Runs side by side, one thread each (1: one run at a time, all threads).",
 )
+@device_options
+@click.option(
+    "--backend",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="ray: every run a Ray task (pip install 'thermal-odometry-cli[ray]').",
+)
+@click.option(
+    "--address",
+    default=None,
+    help="Ray cluster to join (e.g. ray://head:10001 or auto); default: RAY_ADDRESS, "
+    "else a local Ray instance.",
+)
 @data_option
 @runs_option
 @quiet_option
@@ -376,6 +415,10 @@ def sweep(
     epochs: int,
     seed: int,
     jobs: int,
+    device: str,
+    precision: str,
+    backend: str,
+    address: str | None,
     data: Path,
     runs: Path,
     quiet: bool,
@@ -387,14 +430,19 @@ def sweep(
     interrupted ones resumed, so a sweep continues where it stopped. Writes
     RUNS/sweep/results.csv, results.md (per run, and per configuration: MSE
     quartiles and spread, median RMSE and normalised MSE, the baseline
-    beside them) and box-nf.png, box-nr.png.
+    beside them) and box-nf.png, box-nr.png. A line per finished run says
+    how long is left. With --backend ray the runs are Ray tasks writing to the
+    same RUNS (which every node must see at the same path; docs/sweep.md).
 
     \b
     Examples:
       todo sweep
       todo sweep --nf 2-4 --nr 1 --folds 1,2 --epochs 10 --jobs 2
+      todo sweep --backend ray --address auto --data /shared/paper --runs /shared/runs
     """
+    from thermal_odometry_cli.progress import note
     from thermal_odometry_cli.training.sweep import (
+        RunDone,
         SweepConfig,
         collect_results,
         parse_range,
@@ -411,9 +459,23 @@ def sweep(
         epochs=epochs,
         seed=seed,
         jobs=jobs,
+        device=device,
+        precision=precision,
+        backend=backend,
+        address=address,
     )
     t0 = time.perf_counter()
-    grid = run_sweep(config, show_progress=not is_quiet(ctx, quiet))
+    show = not is_quiet(ctx, quiet)
+
+    def report(r: RunDone) -> None:
+        if not show:
+            return
+        what = "already trained" if r.skipped else f"trained ({r.elapsed / 60:.1f} min in)"
+        more = r.eta is not None and r.done < r.total
+        left = f"; about {(r.eta or 0) / 60:.0f} min left" if more else ""
+        note(f"[{r.done}/{r.total}] nf{r.nf}-nr{r.nr} fold {r.fold}: {what}{left}")
+
+    grid = run_sweep(config, show_progress=show, on_run=report)
     rows = collect_results(data, runs, grid)
     written = write_results(rows, runs / "sweep")
     click.echo(

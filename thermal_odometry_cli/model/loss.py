@@ -19,7 +19,8 @@ def berhu(pred: torch.Tensor, target: torch.Tensor, fraction: float = 0.2) -> to
     """
     err = (pred - target).abs()
     c = (fraction * err.max()).detach()
-    if float(c) == 0.0:
-        return err.mean()
-    quad = (err**2 + c**2) / (2 * c)
+    # c = 0 means every error is 0 and takes the |e| branch; dividing by 1
+    # instead keeps the unused branch finite without a host sync on a GPU
+    safe_c = torch.where(c > 0, c, torch.ones_like(c))
+    quad = (err**2 + c**2) / (2 * safe_c)
     return torch.where(err <= c, err, quad).mean()

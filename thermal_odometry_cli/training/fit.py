@@ -5,6 +5,12 @@ Adam (lr 1e-3), batch 32, 40 epochs, the reverse Huber loss, target speed /
 one tensor; each epoch draws a permutation from a seeded generator and slices
 batches out of it, with no per-sample Python work and no DataLoader.
 
+``device`` picks the CPU or a CUDA GPU (``auto``: CUDA when torch sees one);
+the permutation is always drawn on the CPU, so a run sees the same batches on
+every device. ``precision="bf16"`` trains under bfloat16 autocast (AMX on
+recent x86 CPUs, tensor cores on GPUs): faster, but not the paper's numerics,
+so it is part of the recipe and off by default.
+
 A run directory holds ``checkpoint.pt`` (weights, optimiser and generator
 state: written atomically after every epoch, loaded with
 ``torch.load(weights_only=True)``, so loading never runs code) and
@@ -33,6 +39,11 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FILE = "checkpoint.pt"
 RUN_FILE = "run.json"
 CHECKPOINT_FORMAT = "todo-checkpoint"
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "bf16")
+# Recipe keys added after the first runs were made: left out of the recipe while
+# at their default, so a run made before they existed is still the same run.
+_LATER_KEYS = {"precision": "fp32"}
 
 
 class TrainingError(ThermalOdometryError):
@@ -51,6 +62,9 @@ class TrainConfig:
         fold: Which fold (1..N).
         epochs, batch_size, lr, seed: The recipe.
         threads: Torch threads (default: the machine's cores).
+        device: ``auto`` (CUDA when present), ``cpu`` or ``cuda``. Not part of
+            the recipe: a run finished on one device is not redone on another.
+        precision: ``fp32`` (the paper's) or ``bf16`` (autocast; part of the recipe).
         resume: Continue an interrupted run instead of refusing it.
     """
 
@@ -64,6 +78,8 @@ class TrainConfig:
     lr: float = 1e-3
     seed: int = 0
     threads: int | None = None
+    device: str = "auto"
+    precision: str = "fp32"
     resume: bool = False
 
     def __post_init__(self) -> None:
@@ -72,14 +88,26 @@ class TrainConfig:
         check_nf_nr(self.nf, self.nr)
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.fold < 1:
             raise TrainingError("--epochs, --batch-size, --fold must be >= 1 and --lr > 0")
+        if self.device not in DEVICES:
+            raise TrainingError(
+                f"--device must be one of {', '.join(DEVICES)}, got {self.device!r}"
+            )
+        if self.precision not in PRECISIONS:
+            raise TrainingError(
+                f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
 
     @property
     def run_dir(self) -> Path:
         return run_dir(self.runs, self.nf, self.nr, self.fold)
 
     def recipe(self) -> dict[str, Any]:
-        """What makes two runs the same run (paths and resume left out)."""
-        return {k: v for k, v in asdict(self).items() if k not in ("data", "runs", "resume")}
+        """What makes two runs the same run (paths, device and resume left out)."""
+        return {
+            k: v
+            for k, v in asdict(self).items()
+            if k not in ("data", "runs", "device", "resume") and _LATER_KEYS.get(k, object()) != v
+        }
 
 
 def run_dir(runs: Path, nf: int, nr: int, fold: int) -> Path:
@@ -104,6 +132,25 @@ class RunResult:
     params: int = 0
     seconds: float = 0.0
     skipped: bool = False
+
+
+def resolve_device(device: str) -> str:
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is an error.
+
+    Raises:
+        TrainingError: ``cuda`` asked for and none is visible.
+    """
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise TrainingError(
+            f"--device cuda: torch {torch.__version__} sees no CUDA GPU "
+            f"(built for CUDA {torch.version.cuda or 'none: a CPU-only build'}); "
+            "use --device cpu or auto"
+        )
+    return device
 
 
 def set_threads(threads: int | None) -> int:
@@ -179,6 +226,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     from thermal_odometry_cli.progress import progress_bar
 
     out = config.run_dir
+    device = torch.device(resolve_device(config.device))  # before any work: fail fast
     x_np, y_np, norm, manifest, train_ids, test_ids = prepare(config)
     fp = fingerprint(manifest, train_ids)
     state: dict[str, Any] | None = None
@@ -203,8 +251,11 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         losses = list(info["losses"])
 
     threads = set_threads(config.threads)
+    if device.type == "cuda":
+        torch.backends.cudnn.deterministic = True
+        torch.backends.cudnn.benchmark = False
     torch.manual_seed(config.seed)
-    model = ThermalOdometryCNN(config.nf, config.nr)
+    model = ThermalOdometryCNN(config.nf, config.nr).to(device)
     try:
         opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
     except (RuntimeError, TypeError):  # fused Adam needs a recent torch on CPU
@@ -216,8 +267,9 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         opt.load_state_dict(state["optimizer"])
         gen.set_state(state["generator"])
         start_epoch = int(state["epoch"])
-    x = torch.from_numpy(x_np).contiguous(memory_format=torch.channels_last)
-    y = torch.from_numpy(y_np / TARGET_SCALE)
+    x = torch.from_numpy(x_np).to(device).contiguous(memory_format=torch.channels_last)
+    y = torch.from_numpy(y_np / TARGET_SCALE).to(device)
+    bf16 = config.precision == "bf16"
     n = len(y)
     out.mkdir(parents=True, exist_ok=True)
     bar = progress_bar(
@@ -227,16 +279,19 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     t0 = time.perf_counter()
     model.train()
     for epoch in range(start_epoch, config.epochs):
-        perm = torch.randperm(n, generator=gen)
-        total = 0.0
+        perm = torch.randperm(n, generator=gen).to(device)
+        # summed on the device, in float64: no host sync per step
+        total = torch.zeros((), dtype=torch.float64, device=device)
         for i in range(0, n, config.batch_size):
             idx = perm[i : i + config.batch_size]
             opt.zero_grad(set_to_none=True)
-            loss = berhu(model(x[idx]), y[idx])
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                pred = model(x[idx])
+            loss = berhu(pred.float(), y[idx])
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
-            total += float(loss.detach()) * len(idx)
-        losses.append(total / n)
+            total += loss.detach().double() * len(idx)
+        losses.append(float(total) / n)
         bar.update(1)
         bar.set_postfix_str(f"loss {losses[-1]:.5f}")
         _save(
@@ -253,6 +308,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
             train_ids,
             test_ids,
             threads,
+            device.type,
         )
     bar.close()
     return RunResult(
@@ -274,6 +330,7 @@ def _save(
     train_ids: list[str],
     test_ids: list[str],
     threads: int,
+    device: str,
 ) -> None:
     import torch
 
@@ -303,6 +360,7 @@ def _save(
         "n_windows": n,
         "params": count_parameters(model),
         "threads": threads,
+        "device": device,
         "epochs_done": epoch,
         "losses": losses,
     }

@@ -6,15 +6,23 @@ ordinary ``todo train`` run directory, so a finished run with the same recipe
 and data is skipped and a half-finished one resumes. With ``jobs`` > 1, that
 many runs go side by side, each in its own process with one torch thread; on
 this project's 2-core machine that measured no faster than one run at a time
-with both threads (docs/benchmarks.md), so the default is 1. The results
-(``results.csv``, ``results.md``, two box plots) are recomputed from the run
-directories every time.
+with both threads (docs/benchmarks.md), so the default is 1.
+
+``backend="ray"`` sends the same runs to a Ray cluster as tasks (one CPU and
+one torch thread each, plus one GPU with ``device="cuda"``); they write to the
+same runs directory, which must be on storage every node sees at the same
+path, and resume the same way. One thread per run is the recipe of
+``jobs`` > 1, so a Ray sweep and a local ``jobs=2`` sweep train the same
+models. The results (``results.csv``, ``results.md``, two box plots) are
+recomputed from the run directories every time.
 """
 
 from __future__ import annotations
 
 import csv
 import statistics
+import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +33,24 @@ from thermal_odometry_cli.errors import ThermalOdometryError
 
 class SweepError(ThermalOdometryError):
     """A sweep that cannot be described or run."""
+
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class RunDone:
+    """What :func:`run_sweep` reports after each run: which, whether it was already
+    finished, and the sweep's progress."""
+
+    nf: int
+    nr: int
+    fold: int
+    skipped: bool
+    done: int
+    total: int
+    elapsed: float
+    eta: float | None  # seconds left, from the runs trained so far; None before the first
 
 
 def parse_range(text: str, lo: int, hi: int, what: str) -> list[int]:
@@ -57,6 +83,18 @@ class SweepConfig:
     epochs: int = 40
     seed: int = 0
     jobs: int = 1
+    device: str = "auto"
+    precision: str = "fp32"
+    backend: str = "local"  # or "ray"
+    address: str | None = None  # Ray: None starts a local instance (or uses RAY_ADDRESS)
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise SweepError(
+                f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
+            )
+        if self.address is not None and self.backend != "ray":
+            raise SweepError("--address is for --backend ray")
 
     def grid(self, all_folds: list[int]) -> list[tuple[int, int, int]]:
         """The paper's two ablations: every Nf at Nr=1, and every Nr at Nf=3."""
@@ -71,7 +109,7 @@ class SweepConfig:
 
 def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
     """Train one run: with all cores alone, or with one thread beside other workers."""
-    data, runs, nf, nr, fold, epochs, seed, threads = args
+    data, runs, nf, nr, fold, epochs, seed, threads, device, precision = args
     from thermal_odometry_cli.training.fit import TrainConfig, train
 
     r = train(
@@ -84,37 +122,122 @@ def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
             epochs=epochs,
             seed=seed,
             threads=threads,
+            device=device,
+            precision=precision,
             resume=True,
         )
     )
     return nf, nr, fold, r.skipped
 
 
-def run_sweep(config: SweepConfig, *, show_progress: bool = False) -> list[tuple[int, int, int]]:
-    """Train every run of the grid not yet finished; return the grid."""
+def run_sweep(
+    config: SweepConfig,
+    *,
+    show_progress: bool = False,
+    on_run: Callable[[RunDone], None] | None = None,
+) -> list[tuple[int, int, int]]:
+    """Train every run of the grid not yet finished; return the grid.
+
+    Args:
+        config: The sweep.
+        show_progress: A bar over the runs, with the time left.
+        on_run: Called after each run (finished now or before) with a :class:`RunDone`.
+
+    Raises:
+        SweepError: Ray asked for and not installed, or a run failed (its error named).
+    """
     from thermal_odometry_cli.dataset.schema import Manifest
     from thermal_odometry_cli.dataset.split import read_folds
     from thermal_odometry_cli.progress import progress_bar
+    from thermal_odometry_cli.training.fit import TrainConfig
 
+    TrainConfig(device=config.device, precision=config.precision)  # checks both, before any run
     folds = [f.fold for f in read_folds(Manifest.read(config.data))]
     grid = config.grid(folds)
-    threads = 1 if config.jobs > 1 else None
-    work = [
-        (config.data, config.runs, nf, nr, k, config.epochs, config.seed, threads)
-        for nf, nr, k in grid
-    ]
+    ray = config.backend == "ray"
+    threads = 1 if config.jobs > 1 or ray else None
+    # absolute paths: a Ray worker may start in another directory
+    data, runs = Path(config.data).absolute(), Path(config.runs).absolute()
+    recipe = (config.epochs, config.seed, threads, config.device, config.precision)
+    work = [(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
-    if config.jobs <= 1:
-        for w in work:
-            _one(w)
-            bar.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=config.jobs) as pool:
-            for fut in as_completed([pool.submit(_one, w) for w in work]):
-                fut.result()
-                bar.update(1)
-    bar.close()
+    t0 = time.perf_counter()
+    trained: list[float] = []  # when each trained (not skipped) run finished
+
+    def done(result: tuple[int, int, int, bool], n_done: int) -> None:
+        nf, nr, k, skipped = result
+        now = time.perf_counter() - t0
+        if not skipped:
+            trained.append(now)
+        left = len(work) - n_done
+        eta = now / len(trained) * left if trained else None
+        bar.update(1)
+        if eta is not None:
+            bar.set_postfix_str(f"about {eta / 60:.0f} min left")
+        if on_run is not None:
+            on_run(RunDone(nf, nr, k, skipped, n_done, len(work), now, eta))
+
+    try:
+        if ray:
+            _run_on_ray(config, work, done)
+        elif config.jobs <= 1:
+            for i, w in enumerate(work, 1):
+                done(_one(w), i)
+        else:
+            with ProcessPoolExecutor(max_workers=config.jobs) as pool:
+                futures = [pool.submit(_one, w) for w in work]
+                try:
+                    for i, fut in enumerate(as_completed(futures), 1):
+                        done(fut.result(), i)
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+    finally:
+        bar.close()
     return grid
+
+
+def _run_on_ray(
+    config: SweepConfig,
+    work: list[tuple[Any, ...]],
+    done: Callable[[tuple[int, int, int, bool], int], None],
+) -> None:
+    """The runs as Ray tasks, one CPU (and one GPU with ``--device cuda``) each."""
+    try:
+        import ray
+    except ImportError:
+        raise SweepError(
+            "--backend ray needs Ray: pip install 'thermal-odometry-cli[ray]'"
+        ) from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=config.address, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, num_gpus=1 if config.device == "cuda" else 0)(_one)
+        pending = {task.remote(w): w for w in work}
+        n_done = 0
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    w = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as e:
+                        cause = e.cause if e.cause is not None else e
+                        raise SweepError(
+                            f"run nf{w[2]}-nr{w[3]} fold {w[4]} failed on Ray: {cause}"
+                        ) from None
+                    n_done += 1
+                    done(result, n_done)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref)
+            raise
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def collect_results(
