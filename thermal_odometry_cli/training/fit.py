@@ -222,7 +222,6 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     import torch
 
     from thermal_odometry_cli.model.cnn import TARGET_SCALE, ThermalOdometryCNN, count_parameters
-    from thermal_odometry_cli.model.loss import berhu
     from thermal_odometry_cli.progress import progress_bar
 
     out = config.run_dir
@@ -256,10 +255,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         torch.backends.cudnn.benchmark = False
     torch.manual_seed(config.seed)
     model = ThermalOdometryCNN(config.nf, config.nr).to(device)
-    try:
-        opt = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
-    except (RuntimeError, TypeError):  # fused Adam needs a recent torch on CPU
-        opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    opt = make_optimizer(model, config.lr)
     gen = torch.Generator().manual_seed(config.seed)
     start_epoch = 0
     if state is not None:
@@ -279,19 +275,8 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     t0 = time.perf_counter()
     model.train()
     for epoch in range(start_epoch, config.epochs):
-        perm = torch.randperm(n, generator=gen).to(device)
-        # summed on the device, in float64: no host sync per step
-        total = torch.zeros((), dtype=torch.float64, device=device)
-        for i in range(0, n, config.batch_size):
-            idx = perm[i : i + config.batch_size]
-            opt.zero_grad(set_to_none=True)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                pred = model(x[idx])
-            loss = berhu(pred.float(), y[idx])
-            loss.backward()  # type: ignore[no-untyped-call]
-            opt.step()
-            total += loss.detach().double() * len(idx)
-        losses.append(float(total) / n)
+        perm = torch.randperm(n, generator=gen)
+        losses.append(run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16))
         bar.update(1)
         bar.set_postfix_str(f"loss {losses[-1]:.5f}")
         _save(
@@ -314,6 +299,44 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     return RunResult(
         out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
     )
+
+
+def make_optimizer(model: Any, lr: float) -> Any:
+    """Adam, fused where this torch can (one kernel for all parameters)."""
+    import torch
+
+    try:
+        return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # fused Adam needs a recent torch on CPU
+        return torch.optim.Adam(model.parameters(), lr=lr)
+
+
+def run_epoch(
+    model: Any, opt: Any, x: Any, y: Any, perm: Any, batch_size: int, *, bf16: bool = False
+) -> float:
+    """One epoch in ``perm``'s order; the mean berHu loss over the windows.
+
+    The whole inner loop of training: batches are slices of one in-memory
+    tensor (``x`` channels_last, on the model's device), no per-sample Python
+    work, and the loss is summed on the device in float64 (no host sync per step).
+    """
+    import torch
+
+    from thermal_odometry_cli.model.loss import berhu
+
+    device = x.device
+    perm = perm.to(device)
+    total = torch.zeros((), dtype=torch.float64, device=device)
+    for i in range(0, len(perm), batch_size):
+        idx = perm[i : i + batch_size]
+        opt.zero_grad(set_to_none=True)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            pred = model(x[idx])
+        loss = berhu(pred.float(), y[idx])
+        loss.backward()  # type: ignore[no-untyped-call]
+        opt.step()
+        total += loss.detach().double() * len(idx)
+    return float(total) / len(perm)
 
 
 def _save(
