@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -40,3 +42,27 @@ def tiny_with_folds(tmp_path_factory: pytest.TempPathFactory) -> Path:
     simulate_dataset(SimulateConfig(data=root, preset="tiny", seed=2))
     write_folds(root)
     return root
+
+
+@pytest.fixture
+def interrupt_after_first_epoch(monkeypatch: pytest.MonkeyPatch) -> Callable[[Any], None]:
+    """A function that trains a config and stops it as Ctrl-C would, right after its first
+    epoch was saved: the run is left half-finished."""
+    import thermal_odometry_cli.training.fit as fit
+
+    def interrupt(config: Any) -> None:
+        real_save = fit._save
+
+        def save_then_die(*args: Any, **kw: Any) -> None:
+            real_save(*args, **kw)
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(fit, "_save", save_then_die)
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                fit.train(config)
+        finally:
+            monkeypatch.setattr(fit, "_save", real_save)
+        assert json.loads((config.run_dir / fit.RUN_FILE).read_text())["epochs_done"] == 1
+
+    return interrupt

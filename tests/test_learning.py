@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -173,7 +174,7 @@ def test_short_training_learns_and_beats_predicting_zero(tiny: Path, tmp_path: P
     assert result["rmse"] < zero_rmse
     assert result["params"] == 381_393 and result["fold"] == 1
     info = json.loads((r.run_dir / RUN_FILE).read_text())
-    assert info["epochs_done"] == 4 and len(info["losses"]) == 4
+    assert info["epochs_done"] == 4 and len(info["losses"]) == len(info["epoch_seconds"]) == 4
     assert info["test_acquisitions"] == ["garden-01"]
 
 
@@ -187,24 +188,11 @@ def test_the_same_seed_gives_the_same_checkpoint(tiny: Path, tmp_path: Path) -> 
 
 
 def test_an_interrupted_run_resumes_to_the_same_result(
-    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tiny: Path, tmp_path: Path, interrupt_after_first_epoch: Callable[[TrainConfig], None]
 ) -> None:
-    import thermal_odometry_cli.training.fit as fit
-
     whole = train(TrainConfig(data=tiny, runs=tmp_path / "w", fold=3, epochs=2, threads=1))
-    real_save = fit._save
-    calls = []
-
-    def save_then_die(*args: object, **kw: object) -> None:
-        real_save(*args, **kw)  # type: ignore[arg-type]
-        calls.append(1)
-        raise KeyboardInterrupt  # Ctrl-C right after the first epoch was saved
-
-    monkeypatch.setattr(fit, "_save", save_then_die)
     config = TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1)
-    with pytest.raises(KeyboardInterrupt):
-        train(config)
-    monkeypatch.setattr(fit, "_save", real_save)
+    interrupt_after_first_epoch(config)  # Ctrl-C right after the first epoch was saved
     with pytest.raises(TrainingError, match="holds a run already"):
         train(config)
     resumed = train(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -65,30 +66,13 @@ def test_sweep_resumes_and_matches_runs_trained_alone(tiny: Path, tmp_path: Path
     assert (run_dir(config.runs, 2, 1, 1) / RUN_FILE).exists()
 
 
-def _interrupt_after_first_epoch(config: TrainConfig, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Leave ``config``'s run half-finished, as a Ctrl-C after its first epoch would."""
-    import thermal_odometry_cli.training.fit as fit
-
-    real_save = fit._save
-
-    def save_then_die(*args: object, **kw: object) -> None:
-        real_save(*args, **kw)  # type: ignore[arg-type]
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(fit, "_save", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        train(config)
-    monkeypatch.setattr(fit, "_save", real_save)
-    assert json.loads((config.run_dir / RUN_FILE).read_text())["epochs_done"] == 1
-
-
 def test_a_half_finished_run_is_resumed_not_restarted(
-    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tiny: Path, tmp_path: Path, interrupt_after_first_epoch: Callable[[TrainConfig], None]
 ) -> None:
     one = dict(data=tiny, nf=3, nr=1, fold=2, epochs=2, threads=1)
     whole = train(TrainConfig(runs=tmp_path / "whole", **one))  # type: ignore[arg-type]
     half = TrainConfig(runs=tmp_path / "runs", **one)  # type: ignore[arg-type]
-    _interrupt_after_first_epoch(half, monkeypatch)
+    interrupt_after_first_epoch(half)
     events: list[RunDone] = []
     config = SweepConfig(
         data=tiny, runs=tmp_path / "runs", nf=(3,), nr=(1,), folds=(2,), epochs=2, jobs=2
@@ -110,7 +94,10 @@ def _table(path: Path) -> list[dict[str, str]]:
 
 
 def test_the_ray_backend_gives_the_local_results_table(
-    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tiny: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    interrupt_after_first_epoch: Callable[[TrainConfig], None],
 ) -> None:
     ray = pytest.importorskip("ray")
     common = dict(data=tiny, nf=(2, 3), nr=(1,), folds=(1,), epochs=2)
@@ -119,9 +106,8 @@ def test_the_ray_backend_gives_the_local_results_table(
     write_results(collect_results(tiny, local.runs, grid), tmp_path / "local-out")
     on_ray = SweepConfig(runs=tmp_path / "ray", backend="ray", **common)  # type: ignore[arg-type]
     # one run left half-finished first: the Ray sweep must resume it, not restart it
-    _interrupt_after_first_epoch(
-        TrainConfig(data=tiny, runs=on_ray.runs, nf=2, nr=1, fold=1, epochs=2, threads=1),
-        monkeypatch,
+    interrupt_after_first_epoch(
+        TrainConfig(data=tiny, runs=on_ray.runs, nf=2, nr=1, fold=1, epochs=2, threads=1)
     )
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -160,3 +146,25 @@ def test_results_are_recomputed_from_the_run_directories(tiny: Path, tmp_path: P
         assert float(row["mse"]) == pytest.approx(direct["mse"])
     md = written[1].read_text()
     assert md.splitlines()[2].startswith("| 3 | 1 | 2 |")
+
+
+def test_the_sweep_command_reports_each_run_and_refuses_bad_options(
+    tiny: Path, tmp_path: Path
+) -> None:
+    from click.testing import CliRunner
+
+    from thermal_odometry_cli.cli import cli
+
+    runs = tmp_path / "runs"
+    args = ["sweep", "--data", str(tiny), "--runs", str(runs), "--nf", "3", "--nr", "1"]
+    result = CliRunner().invoke(cli, [*args, "--folds", "1", "--epochs", "1", "--jobs", "2"])
+    assert result.exit_code == 0, result.output
+    assert result.stderr.startswith("[1/1] nf3-nr1 fold 1: trained (")
+    assert result.stdout.startswith("1 runs in ") and "results.csv" in result.stdout
+    assert (runs / "sweep" / "results.md").exists()
+    again = CliRunner().invoke(cli, [*args, "--folds", "1", "--epochs", "1", "--jobs", "2"])
+    assert again.stderr == "[1/1] nf3-nr1 fold 1: already trained\n"
+    bad = CliRunner().invoke(cli, [*args, "--address", "auto"])
+    assert bad.exit_code == 1 and "--address is for --backend ray" in bad.stderr
+    bad = CliRunner().invoke(cli, [*args, "--device", "tpu"])
+    assert bad.exit_code == 2 and "'tpu' is not one of 'auto', 'cpu', 'cuda'" in bad.stderr

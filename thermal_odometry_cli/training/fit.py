@@ -230,6 +230,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     fp = fingerprint(manifest, train_ids)
     state: dict[str, Any] | None = None
     losses: list[float] = []
+    epoch_seconds: list[float] = []  # wall time of each epoch (timing, not part of the run)
     if (out / RUN_FILE).exists():
         info = json.loads((out / RUN_FILE).read_text())
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
@@ -248,6 +249,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
             )
         state = load_checkpoint(out / CHECKPOINT_FILE)
         losses = list(info["losses"])
+        epoch_seconds = list(info.get("epoch_seconds", []))
 
     threads = set_threads(config.threads)
     if device.type == "cuda":
@@ -272,29 +274,30 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         total=config.epochs, desc=f"train fold {config.fold}", unit="epoch", enabled=show_progress
     )
     bar.update(start_epoch)
+    run_info = {
+        "software": f"thermal-odometry-cli {__version__}",
+        "torch": torch.__version__,
+        "recipe": config.recipe(),
+        "data": str(config.data),
+        "data_fingerprint": fp,
+        "train_acquisitions": train_ids,
+        "test_acquisitions": test_ids,
+        "normalisation": {"per_window_mean_removed": True, "scale": norm.scale},
+        "n_windows": n,
+        "params": count_parameters(model),
+        "threads": threads,
+        "device": device.type,
+    }
     t0 = time.perf_counter()
     model.train()
     for epoch in range(start_epoch, config.epochs):
+        t_epoch = time.perf_counter()
         perm = torch.randperm(n, generator=gen)
         losses.append(run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16))
+        epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
         bar.update(1)
         bar.set_postfix_str(f"loss {losses[-1]:.5f}")
-        _save(
-            out,
-            config,
-            model,
-            opt,
-            gen,
-            epoch + 1,
-            losses,
-            norm.scale,
-            fp,
-            n,
-            train_ids,
-            test_ids,
-            threads,
-            device.type,
-        )
+        _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
     bar.close()
     return RunResult(
         out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
@@ -341,30 +344,23 @@ def run_epoch(
 
 def _save(
     out: Path,
-    config: TrainConfig,
     model: Any,
     opt: Any,
     gen: Any,
     epoch: int,
     losses: list[float],
-    scale: float,
-    fp: str,
-    n: int,
-    train_ids: list[str],
-    test_ids: list[str],
-    threads: int,
-    device: str,
+    epoch_seconds: list[float],
+    run_info: dict[str, Any],
 ) -> None:
+    """Write the checkpoint, then ``run.json`` (which says the epoch is done), atomically."""
     import torch
-
-    from thermal_odometry_cli.model.cnn import count_parameters
 
     ckpt = {
         "format": CHECKPOINT_FORMAT,
         "version": 1,
-        "nf": config.nf,
-        "nr": config.nr,
-        "norm_scale": scale,
+        "nf": run_info["recipe"]["nf"],
+        "nr": run_info["recipe"]["nr"],
+        "norm_scale": run_info["normalisation"]["scale"],
         "epoch": epoch,
         "model": model.state_dict(),
         "optimizer": opt.state_dict(),
@@ -372,20 +368,10 @@ def _save(
     }
     atomic_write(out / CHECKPOINT_FILE, lambda f: torch.save(ckpt, f))
     info = {
-        "software": f"thermal-odometry-cli {__version__}",
-        "torch": torch.__version__,
-        "recipe": config.recipe(),
-        "data": str(config.data),
-        "data_fingerprint": fp,
-        "train_acquisitions": train_ids,
-        "test_acquisitions": test_ids,
-        "normalisation": {"per_window_mean_removed": True, "scale": scale},
-        "n_windows": n,
-        "params": count_parameters(model),
-        "threads": threads,
-        "device": device,
+        **run_info,
         "epochs_done": epoch,
         "losses": losses,
+        "epoch_seconds": epoch_seconds,
     }
     atomic_write_text(out / RUN_FILE, json.dumps(info, indent=2) + "\n")
 
