@@ -300,6 +300,17 @@ def test_the_baseline_ignores_the_fixed_checkerboard() -> None:
     assert abs(float(est[0])) < 0.5
 
 
+def test_the_baseline_estimates_each_shared_pair_once_with_the_same_numbers(tiny: Path) -> None:
+    from thermal_odometry_cli.evaluation.baseline import baseline_speeds, window_speeds
+
+    frames = load_frames(tiny, acquisitions=["garden-01"], pixels="celsius")
+    assert frames.pixels is not None
+    w = make_windows(frames, 4, 1)
+    direct = baseline_speeds(w.x, 55.0, 8.0)
+    shared = window_speeds(frames.pixels, w.start, 4, 55.0, 8.0)
+    assert np.array_equal(direct, shared)
+
+
 # --- the commands ------------------------------------------------------------
 
 

@@ -135,27 +135,60 @@ def estimate_shift(a: np.ndarray, b: np.ndarray, max_freq: float = 0.5) -> np.nd
     return refine_shift(a, b, coarse)
 
 
-def baseline_speeds(
-    windows: np.ndarray, fov_x_deg: float, fps: float, chess: bool = True
-) -> np.ndarray:
-    """Speed estimates (deg/s) for (N, nf, 24, 32) full-resolution windows (degC)."""
+def pair_shifts(a: np.ndarray, b: np.ndarray, chess: bool = True) -> np.ndarray:
+    """Shift (px) from each frame of ``a`` (M, 24, 32) to the same row of ``b``; each pair is
+    estimated on its own, so a pair gives the same shift in whatever batch it comes."""
     from thermal_odometry_cli.sim.sensor import subpage_mask
 
-    n, nf = windows.shape[:2]
-    if nf < 2:
-        raise ValueError("phase correlation needs windows of at least 2 frames")
-    a = windows[:, :-1].reshape(-1, *windows.shape[2:]).astype(np.float64)
-    b = windows[:, 1:].reshape(-1, *windows.shape[2:]).astype(np.float64)
-    if chess:
-        m1 = subpage_mask("chess")
-        shifts = np.mean(
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    if not chess:
+        return estimate_shift(a, b)
+    m1 = subpage_mask("chess")
+    return np.asarray(
+        np.mean(
             [
                 estimate_shift(_subpage_images(a, m), _subpage_images(b, m), max_freq=0.25)
                 for m in (m1, ~m1)
             ],
             axis=0,
         )
-    else:
-        shifts = estimate_shift(a, b)
-    per_window = shifts.reshape(n, nf - 1).mean(axis=1)
-    return np.asarray(per_window * (fov_x_deg / COLS) * fps)
+    )
+
+
+def _to_speed(shift_px: np.ndarray, fov_x_deg: float, fps: float) -> np.ndarray:
+    return np.asarray(shift_px * (fov_x_deg / COLS) * fps)
+
+
+def baseline_speeds(
+    windows: np.ndarray, fov_x_deg: float, fps: float, chess: bool = True
+) -> np.ndarray:
+    """Speed estimates (deg/s) for (N, nf, 24, 32) full-resolution windows (degC)."""
+    n, nf = windows.shape[:2]
+    if nf < 2:
+        raise ValueError("phase correlation needs windows of at least 2 frames")
+    a = windows[:, :-1].reshape(-1, *windows.shape[2:])
+    b = windows[:, 1:].reshape(-1, *windows.shape[2:])
+    per_window = pair_shifts(a, b, chess).reshape(n, nf - 1).mean(axis=1)
+    return _to_speed(per_window, fov_x_deg, fps)
+
+
+def window_speeds(
+    frames: np.ndarray,
+    start: np.ndarray,
+    nf: int,
+    fov_x_deg: float,
+    fps: float,
+    chess: bool = True,
+) -> np.ndarray:
+    """:func:`baseline_speeds` for windows given by their first rows in ``frames`` (T, 24, 32).
+
+    The same numbers, but each pair of consecutive frames is estimated once, however
+    many of the (overlapping) windows share it: Nf-1 times less work at Nf frames.
+    """
+    if nf < 2:
+        raise ValueError("phase correlation needs windows of at least 2 frames")
+    rows = start[:, None] + np.arange(nf - 1)[None, :]  # each window's pairs (row, row + 1)
+    firsts = np.unique(rows)
+    shifts = pair_shifts(frames[firsts], frames[firsts + 1], chess)
+    per_window = shifts[np.searchsorted(firsts, rows)].mean(axis=1)
+    return _to_speed(per_window, fov_x_deg, fps)

@@ -127,14 +127,17 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
 def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict[str, Any]:
     """The metrics contract for the phase-correlation baseline on the same windows as the
     CNN at (nf, nr); the baseline itself works on the windows' full-resolution frames."""
-    from thermal_odometry_cli.evaluation.baseline import baseline_speeds
+    from thermal_odometry_cli.evaluation.baseline import window_speeds
 
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k)
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     w = make_windows(frames, max(nf, 2), 1)
     s = manifest.sensor
-    pred = baseline_speeds(w.x, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess")
+    assert frames.pixels is not None  # loaded as celsius
+    pred = window_speeds(
+        frames.pixels, w.start, max(nf, 2), s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
+    )
     return _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
 
 
