@@ -81,6 +81,7 @@ def test_a_half_finished_run_is_resumed_not_restarted(
     assert [(e.nf, e.nr, e.fold, e.skipped, e.done, e.total) for e in events] == [
         (3, 1, 2, False, 1, 1)
     ]
+    assert events[0].seconds > 0 and events[0].eta == 0
     info = json.loads((half.run_dir / RUN_FILE).read_text())
     assert info["epochs_done"] == 2 and info["losses"] == whole.losses
     a = load_checkpoint(whole.run_dir / CHECKPOINT_FILE)["model"]
@@ -159,7 +160,7 @@ def test_the_sweep_command_reports_each_run_and_refuses_bad_options(
     args = ["sweep", "--data", str(tiny), "--runs", str(runs), "--nf", "3", "--nr", "1"]
     result = CliRunner().invoke(cli, [*args, "--folds", "1", "--epochs", "1", "--jobs", "2"])
     assert result.exit_code == 0, result.output
-    assert result.stderr.startswith("[1/1] nf3-nr1 fold 1: trained (")
+    assert result.stderr.startswith("[1/1] nf3-nr1 fold 1: trained in ")
     assert result.stdout.startswith("1 runs in ") and "results.csv" in result.stdout
     assert (runs / "sweep" / "results.md").exists()
     again = CliRunner().invoke(cli, [*args, "--folds", "1", "--epochs", "1", "--jobs", "2"])

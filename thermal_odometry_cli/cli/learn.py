@@ -470,7 +470,7 @@ def sweep(
     def report(r: RunDone) -> None:
         if not show:
             return
-        what = "already trained" if r.skipped else f"trained ({r.elapsed / 60:.1f} min in)"
+        what = "already trained" if r.skipped else f"trained in {r.seconds / 60:.1f} min"
         more = r.eta is not None and r.done < r.total
         left = f"; about {(r.eta or 0) / 60:.0f} min left" if more else ""
         note(f"[{r.done}/{r.total}] nf{r.nf}-nr{r.nr} fold {r.fold}: {what}{left}")

@@ -51,6 +51,7 @@ class RunDone:
     total: int
     elapsed: float
     eta: float | None  # seconds left, from the runs trained so far; None before the first
+    seconds: float = 0.0  # this run's training time (0 when skipped)
 
 
 def parse_range(text: str, lo: int, hi: int, what: str) -> list[int]:
@@ -107,7 +108,10 @@ class SweepConfig:
         return [(nf, nr, k) for nf, nr in seen for k in folds]
 
 
-def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
+Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
+
+
+def _one(args: tuple[Any, ...]) -> Result:
     """Train one run: with all cores alone, or with one thread beside other workers."""
     data, runs, nf, nr, fold, epochs, seed, threads, device, precision = args
     from thermal_odometry_cli.training.fit import TrainConfig, train
@@ -127,7 +131,7 @@ def _one(args: tuple[Any, ...]) -> tuple[int, int, int, bool]:
             resume=True,
         )
     )
-    return nf, nr, fold, r.skipped
+    return nf, nr, fold, r.skipped, r.seconds
 
 
 def run_sweep(
@@ -162,33 +166,35 @@ def run_sweep(
     work = [(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
     t0 = time.perf_counter()
-    trained: list[float] = []  # when each trained (not skipped) run finished
+    trained: list[float] = []  # training seconds of each run trained (not skipped)
 
-    def done(result: tuple[int, int, int, bool], n_done: int) -> None:
-        nf, nr, k, skipped = result
+    def done(result: Result, n_done: int, parallel: int) -> None:
+        nf, nr, k, skipped, seconds = result
         now = time.perf_counter() - t0
         if not skipped:
-            trained.append(now)
+            trained.append(seconds)
         left = len(work) - n_done
-        eta = now / len(trained) * left if trained else None
+        # the mean run so far, for the runs left, ``parallel`` at a time (an
+        # overestimate where some of them are finished already and will be skipped)
+        eta = sum(trained) / len(trained) * -(-left // parallel) if trained else None
         bar.update(1)
         if eta is not None:
             bar.set_postfix_str(f"about {eta / 60:.0f} min left")
         if on_run is not None:
-            on_run(RunDone(nf, nr, k, skipped, n_done, len(work), now, eta))
+            on_run(RunDone(nf, nr, k, skipped, n_done, len(work), now, eta, seconds))
 
     try:
         if ray:
             _run_on_ray(config, work, done)
         elif config.jobs <= 1:
             for i, w in enumerate(work, 1):
-                done(_one(w), i)
+                done(_one(w), i, 1)
         else:
             with ProcessPoolExecutor(max_workers=config.jobs) as pool:
                 futures = [pool.submit(_one, w) for w in work]
                 try:
                     for i, fut in enumerate(as_completed(futures), 1):
-                        done(fut.result(), i)
+                        done(fut.result(), i, config.jobs)
                 except BaseException:
                     for f in futures:
                         f.cancel()
@@ -201,7 +207,7 @@ def run_sweep(
 def _run_on_ray(
     config: SweepConfig,
     work: list[tuple[Any, ...]],
-    done: Callable[[tuple[int, int, int, bool], int], None],
+    done: Callable[[Result, int, int], None],
 ) -> None:
     """The runs as Ray tasks, one CPU (and one GPU with ``--device cuda``) each."""
     try:
@@ -214,7 +220,10 @@ def _run_on_ray(
     if started:
         ray.init(address=config.address, include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=1, num_gpus=1 if config.device == "cuda" else 0)(_one)
+        gpus = 1 if config.device == "cuda" else 0
+        task = ray.remote(num_cpus=1, num_gpus=gpus)(_one)
+        resources = ray.cluster_resources()  # type: ignore[no-untyped-call]
+        parallel = max(1, int(resources.get("GPU", 0) if gpus else resources.get("CPU", 1)))
         pending = {task.remote(w): w for w in work}
         n_done = 0
         try:
@@ -230,7 +239,7 @@ def _run_on_ray(
                             f"run nf{w[2]}-nr{w[3]} fold {w[4]} failed on Ray: {cause}"
                         ) from None
                     n_done += 1
-                    done(result, n_done)
+                    done(result, n_done, parallel)
         except BaseException:
             for ref in pending:
                 ray.cancel(ref)
