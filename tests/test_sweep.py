@@ -125,9 +125,20 @@ def test_the_ray_backend_gives_the_local_results_table(
     finally:
         ray.shutdown()
     write_results(collect_results(tiny, on_ray.runs, grid), tmp_path / "ray-out")
-    assert _table(tmp_path / "ray-out" / "results.csv") == _table(
-        tmp_path / "local-out" / "results.csv"
-    )
+    # the same models, bit for bit (the resumed run included) ...
+    for nf, nr, k in grid:
+        a = load_checkpoint(run_dir(local.runs, nf, nr, k) / CHECKPOINT_FILE)["model"]
+        b = load_checkpoint(run_dir(on_ray.runs, nf, nr, k) / CHECKPOINT_FILE)["model"]
+        assert all(torch.equal(a[key], b[key]) for key in a), (nf, nr, k)
+    # ... so the same results table (evaluated with whatever torch threads this
+    # process has now: float sums may differ in the last digits)
+    ray_table = _table(tmp_path / "ray-out" / "results.csv")
+    local_table = _table(tmp_path / "local-out" / "results.csv")
+    assert len(ray_table) == len(local_table) == 2
+    for r, lo in zip(ray_table, local_table, strict=True):
+        assert r.keys() == lo.keys()
+        for key in r:
+            assert float(r[key]) == pytest.approx(float(lo[key]), rel=1e-6), key
 
 
 def test_results_are_recomputed_from_the_run_directories(tiny: Path, tmp_path: Path) -> None:
