@@ -180,3 +180,15 @@ def test_the_sweep_command_reports_each_run_and_refuses_bad_options(
     assert bad.exit_code == 1 and "--address is for --backend ray" in bad.stderr
     bad = CliRunner().invoke(cli, [*args, "--device", "tpu"])
     assert bad.exit_code == 2 and "'tpu' is not one of 'auto', 'cpu', 'cuda'" in bad.stderr
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: import fails
+    config = SweepConfig(data=tiny, runs=tmp_path, nf=(3,), nr=(1,), folds=(1,), backend="ray")
+    with pytest.raises(SweepError, match=r"pip install 'thermal-odometry-cli\[ray\]'"):
+        run_sweep(config)
+    assert not any(tmp_path.iterdir())  # nothing trained
