@@ -295,9 +295,13 @@ def _run(
     end_s = run_s + plan.duration_s if config.frames is None else run_s + config.frames * period
 
     # Frame numbering against an anchor: frame k arrives at t_ref + k periods, or
-    # later (reads are late, never early). t_ref is a low quantile of the recent
-    # anchors (arrival - k periods), not their minimum: one frame placed too
-    # early by a young clock fit must not shift every later index.
+    # later (reads are late, never early). t_ref is the median of the recent
+    # anchors (arrival - k periods) of frames numbered by their own arrival time,
+    # not their minimum nor a low quantile: a frame read more than half a period
+    # late takes the next slot and leaves an anchor up to half a period early;
+    # a low quantile of the anchors follows a handful of those, so that ordinary
+    # jitter then numbers every later frame one slot ahead (seen under full CPU
+    # load). The median needs half of the last 64 frames to be that late.
     t_ref: float | None = None
     nominal = run_s + period + lat.transfer_s  # frame 0's arrival, if exposed at RUN
     anchors: deque[float] = deque(maxlen=64)
@@ -312,7 +316,7 @@ def _run(
             if start < run_s - period / 2:
                 return None  # exposed before RUN
             t_ref = nominal
-        k = round((arrival_ctrl - t_ref) / period)
+        k = own = round((arrival_ctrl - t_ref) / period)
         prev = pending[-1][0] if pending else last_index
         if k <= prev:
             # Two frames in one slot: the earlier one was read late and took the
@@ -326,8 +330,9 @@ def _run(
                 k = max(k, pending[-1][0] + 1)
             else:
                 k = prev + 1
-        anchors.append(arrival_ctrl - k * period)
-        t_ref = max(nominal - period / 4, float(np.percentile(anchors, 10)))
+        if k == own:
+            anchors.append(arrival_ctrl - k * period)
+            t_ref = max(nominal - period / 4, float(np.median(anchors)))
         return k
 
     while True:
