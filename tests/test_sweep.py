@@ -15,6 +15,7 @@ from thermal_odometry_cli.training.fit import (
     CHECKPOINT_FILE,
     RUN_FILE,
     TrainConfig,
+    TrainingError,
     load_checkpoint,
     run_dir,
     train,
@@ -73,6 +74,7 @@ def test_a_half_finished_run_is_resumed_not_restarted(
     whole = train(TrainConfig(runs=tmp_path / "whole", **one))  # type: ignore[arg-type]
     half = TrainConfig(runs=tmp_path / "runs", **one)  # type: ignore[arg-type]
     interrupt_after_first_epoch(half)
+    first_epoch = json.loads((half.run_dir / RUN_FILE).read_text())["epoch_seconds"]
     events: list[RunDone] = []
     config = SweepConfig(
         data=tiny, runs=tmp_path / "runs", nf=(3,), nr=(1,), folds=(2,), epochs=2, jobs=2
@@ -84,6 +86,7 @@ def test_a_half_finished_run_is_resumed_not_restarted(
     assert events[0].seconds > 0 and events[0].eta == 0
     info = json.loads((half.run_dir / RUN_FILE).read_text())
     assert info["epochs_done"] == 2 and info["losses"] == whole.losses
+    assert info["epoch_seconds"][:1] == first_epoch  # resumed: epoch 1 was not trained again
     a = load_checkpoint(whole.run_dir / CHECKPOINT_FILE)["model"]
     b = load_checkpoint(half.run_dir / CHECKPOINT_FILE)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -107,9 +110,9 @@ def test_the_ray_backend_gives_the_local_results_table(
     write_results(collect_results(tiny, local.runs, grid), tmp_path / "local-out")
     on_ray = SweepConfig(runs=tmp_path / "ray", backend="ray", **common)  # type: ignore[arg-type]
     # one run left half-finished first: the Ray sweep must resume it, not restart it
-    interrupt_after_first_epoch(
-        TrainConfig(data=tiny, runs=on_ray.runs, nf=2, nr=1, fold=1, epochs=2, threads=1)
-    )
+    half = TrainConfig(data=tiny, runs=on_ray.runs, nf=2, nr=1, fold=1, epochs=2, threads=1)
+    interrupt_after_first_epoch(half)
+    first_epoch = json.loads((half.run_dir / RUN_FILE).read_text())["epoch_seconds"]
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
@@ -117,6 +120,8 @@ def test_the_ray_backend_gives_the_local_results_table(
         assert run_sweep(on_ray, on_run=events.append) == grid
         assert sorted((e.nf, e.fold) for e in events) == [(2, 1), (3, 1)]
         assert not any(e.skipped for e in events)
+        resumed = json.loads((half.run_dir / RUN_FILE).read_text())["epoch_seconds"]
+        assert len(resumed) == 2 and resumed[:1] == first_epoch  # resumed, not restarted
         stamps = {p: p.stat().st_mtime_ns for p in on_ray.runs.rglob(RUN_FILE)}
         again: list[RunDone] = []
         run_sweep(on_ray, on_run=again.append)  # finished: nothing retrained on Ray either
@@ -192,3 +197,29 @@ def test_the_ray_backend_without_ray_says_how_to_install_it(
     with pytest.raises(SweepError, match=r"pip install 'thermal-odometry-cli\[ray\]'"):
         run_sweep(config)
     assert not any(tmp_path.iterdir())  # nothing trained
+
+
+def test_a_failing_run_stops_the_sweep_before_the_runs_not_started(
+    tiny: Path, tmp_path: Path
+) -> None:
+    runs = tmp_path / "runs"
+    # another recipe (1 epoch) where the sweep's first run (2 epochs) goes: refused
+    train(TrainConfig(data=tiny, runs=runs, nf=2, nr=1, fold=1, epochs=1, threads=1))
+    config = SweepConfig(data=tiny, runs=runs, nf=(2, 3, 4), nr=(1,), folds=(1,), epochs=2, jobs=2)
+    with pytest.raises(TrainingError, match="another recipe"):
+        run_sweep(config)
+    assert not run_dir(runs, 4, 1, 1).exists()  # never more runs submitted than workers
+
+
+def test_a_ray_cluster_that_cannot_be_joined_is_a_clear_error(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ray = pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert not ray.is_initialized()
+    config = SweepConfig(
+        data=tiny, runs=tmp_path, nf=(3,), nr=(1,), folds=(1,), backend="ray", address="auto"
+    )
+    with pytest.raises(SweepError, match=r"cannot start or join Ray \(auto\)"):
+        run_sweep(config)
+    assert not any(tmp_path.iterdir())

@@ -471,8 +471,10 @@ def sweep(
         if not show:
             return
         what = "already trained" if r.skipped else f"trained in {r.seconds / 60:.1f} min"
-        more = r.eta is not None and r.done < r.total
-        left = f"; about {(r.eta or 0) / 60:.0f} min left" if more else ""
+        left = ""
+        if r.eta is not None and r.done < r.total:
+            left = f"{r.eta / 60:.0f} min" if r.eta >= 60 else f"{r.eta:.0f} s"
+            left = f"; about {left} left"
         note(f"[{r.done}/{r.total}] nf{r.nf}-nr{r.nr} fold {r.fold}: {what}{left}")
 
     grid = run_sweep(config, show_progress=show, on_run=report)

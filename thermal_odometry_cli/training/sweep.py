@@ -23,7 +23,7 @@ import csv
 import statistics
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -190,18 +190,29 @@ def run_sweep(
             for i, w in enumerate(work, 1):
                 done(_one(w), i, 1)
         else:
-            with ProcessPoolExecutor(max_workers=config.jobs) as pool:
-                futures = [pool.submit(_one, w) for w in work]
-                try:
-                    for i, fut in enumerate(as_completed(futures), 1):
-                        done(fut.result(), i, config.jobs)
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+            _run_in_processes(config.jobs, work, done)
     finally:
         bar.close()
     return grid
+
+
+def _run_in_processes(
+    jobs: int, work: list[tuple[Any, ...]], done: Callable[[Result, int, int], None]
+) -> None:
+    """The runs in ``jobs`` worker processes, never more than ``jobs`` submitted at once: a
+    pool queues work ahead, and a queued run could not be cancelled on Ctrl-C."""
+    queue = list(reversed(work))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        running = {pool.submit(_one, queue.pop()) for _ in range(min(jobs, len(queue)))}
+        n_done = 0
+        while running:
+            finished, running = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                result = fut.result()  # a run's error (or its Ctrl-C) ends the sweep here
+                n_done += 1
+                done(result, n_done, jobs)
+                if queue:
+                    running.add(pool.submit(_one, queue.pop()))
 
 
 def _run_on_ray(
@@ -218,13 +229,23 @@ def _run_on_ray(
         ) from None
     started = not ray.is_initialized()
     if started:
-        ray.init(address=config.address, include_dashboard=False, log_to_driver=False)
+        try:
+            ray.init(address=config.address, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            where = config.address or "RAY_ADDRESS or a local instance"
+            raise SweepError(f"cannot start or join Ray ({where}): {e}") from None
     try:
-        gpus = 1 if config.device == "cuda" else 0
-        task = ray.remote(num_cpus=1, num_gpus=gpus)(_one)
         resources = ray.cluster_resources()  # type: ignore[no-untyped-call]
-        parallel = max(1, int(resources.get("GPU", 0) if gpus else resources.get("CPU", 1)))
-        pending = {task.remote(w): w for w in work}
+        cluster_gpus = int(resources.get("GPU", 0))
+        # auto is decided here, for the whole cluster: a task that asks for no GPU
+        # must not take one Ray does not count
+        device = config.device if config.device != "auto" else "cuda" if cluster_gpus else "cpu"
+        if device == "cuda" and not cluster_gpus:
+            raise SweepError("--device cuda: the Ray cluster has no GPU")
+        gpus = 1 if device == "cuda" else 0
+        task = ray.remote(num_cpus=1, num_gpus=gpus)(_one)
+        parallel = max(1, cluster_gpus if gpus else int(resources.get("CPU", 1)))
+        pending = {task.remote((*w[:8], device, *w[9:])): w for w in work}
         n_done = 0
         try:
             while pending:
@@ -233,8 +254,8 @@ def _run_on_ray(
                     w = pending.pop(ref)
                     try:
                         result = ray.get(ref)
-                    except ray.exceptions.RayTaskError as e:
-                        cause = e.cause if e.cause is not None else e
+                    except ray.exceptions.RayError as e:
+                        cause = getattr(e, "cause", None) or e
                         raise SweepError(
                             f"run nf{w[2]}-nr{w[3]} fold {w[4]} failed on Ray: {cause}"
                         ) from None
