@@ -8,17 +8,19 @@ import click
 
 from thermal_odometry_cli.cli.common import TodoGroup, data_option
 
-
-@click.group(cls=TodoGroup, invoke_without_command=True)
-@click.option("--version", "version", default=None, help="X.Y.Z (default: release.toml's).")
-@data_option
-@click.option(
+config_option = click.option(
     "--config",
     type=click.Path(dir_okay=False, path_type=Path),
     default=Path("release.toml"),
     show_default=True,
     help="The curator's answers (`todo release init` writes a template).",
 )
+
+
+@click.group(cls=TodoGroup, invoke_without_command=True)
+@click.option("--version", "version", default=None, help="X.Y.Z (default: release.toml's).")
+@data_option
+@config_option
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -55,12 +57,7 @@ def release(ctx: click.Context, version: str | None, data: Path, config: Path, o
 
 @release.command()
 @data_option
-@click.option(
-    "--config",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("release.toml"),
-    show_default=True,
-)
+@config_option
 def init(data: Path, config: Path) -> None:
     """Write a release.toml template: the questions only the curator can answer.
 

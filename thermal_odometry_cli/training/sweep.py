@@ -26,7 +26,7 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from thermal_odometry_cli.errors import ThermalOdometryError
 
@@ -108,30 +108,31 @@ class SweepConfig:
         return [(nf, nr, k) for nf, nr in seen for k in folds]
 
 
+class Run(NamedTuple):
+    """One run of the sweep: the :class:`~thermal_odometry_cli.training.fit.TrainConfig`
+    fields it sets (picklable, for worker processes and Ray tasks)."""
+
+    data: Path
+    runs: Path
+    nf: int
+    nr: int
+    fold: int
+    epochs: int
+    seed: int
+    threads: int | None
+    device: str
+    precision: str
+
+
 Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
 
 
-def _one(args: tuple[Any, ...]) -> Result:
+def _one(run: Run) -> Result:
     """Train one run: with all cores alone, or with one thread beside other workers."""
-    data, runs, nf, nr, fold, epochs, seed, threads, device, precision = args
     from thermal_odometry_cli.training.fit import TrainConfig, train
 
-    r = train(
-        TrainConfig(
-            data=data,
-            runs=runs,
-            nf=nf,
-            nr=nr,
-            fold=fold,
-            epochs=epochs,
-            seed=seed,
-            threads=threads,
-            device=device,
-            precision=precision,
-            resume=True,
-        )
-    )
-    return nf, nr, fold, r.skipped, r.seconds
+    r = train(TrainConfig(**run._asdict(), resume=True))
+    return run.nf, run.nr, run.fold, r.skipped, r.seconds
 
 
 def run_sweep(
@@ -158,18 +159,22 @@ def run_sweep(
     TrainConfig(device=config.device, precision=config.precision)  # checks both, before any run
     folds = [f.fold for f in read_folds(Manifest.read(config.data))]
     grid = config.grid(folds)
-    ray = config.backend == "ray"
-    threads = 1 if config.jobs > 1 or ray else None
+    on_ray = config.backend == "ray"
+    threads = 1 if config.jobs > 1 or on_ray else None
     # absolute paths: a Ray worker may start in another directory
     data, runs = Path(config.data).absolute(), Path(config.runs).absolute()
     recipe = (config.epochs, config.seed, threads, config.device, config.precision)
-    work = [(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
+    work = [Run(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
     t0 = time.perf_counter()
     trained: list[float] = []  # training seconds of each run trained (not skipped)
+    n_done = 0
 
-    def done(result: Result, n_done: int, parallel: int) -> None:
+    def done(result: Result, parallel: int) -> None:
+        """After each run, in the order they finish; ``parallel`` runs go at a time."""
+        nonlocal n_done
         nf, nr, k, skipped, seconds = result
+        n_done += 1
         now = time.perf_counter() - t0
         if not skipped:
             trained.append(seconds)
@@ -184,11 +189,11 @@ def run_sweep(
             on_run(RunDone(nf, nr, k, skipped, n_done, len(work), now, eta, seconds))
 
     try:
-        if ray:
+        if on_ray:
             _run_on_ray(config, work, done)
         elif config.jobs <= 1:
-            for i, w in enumerate(work, 1):
-                done(_one(w), i, 1)
+            for run in work:
+                done(_one(run), 1)
         else:
             _run_in_processes(config.jobs, work, done)
     finally:
@@ -196,29 +201,24 @@ def run_sweep(
     return grid
 
 
-def _run_in_processes(
-    jobs: int, work: list[tuple[Any, ...]], done: Callable[[Result, int, int], None]
-) -> None:
+def _run_in_processes(jobs: int, work: list[Run], done: Callable[[Result, int], None]) -> None:
     """The runs in ``jobs`` worker processes, never more than ``jobs`` submitted at once: a
     pool queues work ahead, and a queued run could not be cancelled on Ctrl-C."""
     queue = list(reversed(work))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         running = {pool.submit(_one, queue.pop()) for _ in range(min(jobs, len(queue)))}
-        n_done = 0
         while running:
             finished, running = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:
-                result = fut.result()  # a run's error (or its Ctrl-C) ends the sweep here
-                n_done += 1
-                done(result, n_done, jobs)
+                done(fut.result(), jobs)  # a run's error (or its Ctrl-C) ends the sweep here
                 if queue:
                     running.add(pool.submit(_one, queue.pop()))
 
 
 def _run_on_ray(
     config: SweepConfig,
-    work: list[tuple[Any, ...]],
-    done: Callable[[Result, int, int], None],
+    work: list[Run],
+    done: Callable[[Result, int], None],
 ) -> None:
     """The runs as Ray tasks, one CPU (and one GPU with ``--device cuda``) each."""
     try:
@@ -245,22 +245,20 @@ def _run_on_ray(
         gpus = 1 if device == "cuda" else 0
         task = ray.remote(num_cpus=1, num_gpus=gpus)(_one)
         parallel = max(1, cluster_gpus if gpus else int(resources.get("CPU", 1)))
-        pending = {task.remote((*w[:8], device, *w[9:])): w for w in work}
-        n_done = 0
+        pending = {task.remote(run._replace(device=device)): run for run in work}
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 for ref in ready:
-                    w = pending.pop(ref)
+                    run = pending.pop(ref)
                     try:
                         result = ray.get(ref)
                     except ray.exceptions.RayError as e:
                         cause = getattr(e, "cause", None) or e
                         raise SweepError(
-                            f"run nf{w[2]}-nr{w[3]} fold {w[4]} failed on Ray: {cause}"
+                            f"run nf{run.nf}-nr{run.nr} fold {run.fold} failed on Ray: {cause}"
                         ) from None
-                    n_done += 1
-                    done(result, n_done, parallel)
+                    done(result, parallel)
         except BaseException:
             for ref in pending:
                 ray.cancel(ref)
