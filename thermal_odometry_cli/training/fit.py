@@ -195,20 +195,17 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return obj
 
 
-def prepare(config: TrainConfig) -> tuple[Any, Any, Any, Manifest, list[str], list[str]]:
-    """The training windows (normalised), labels, normalisation, and the fold's split."""
+def prepare(config: TrainConfig, train_ids: list[str]) -> tuple[Any, Any, Any]:
+    """The training windows (normalised), their labels and the normalisation."""
     from thermal_odometry_cli.dataset.reader import load_frames
-    from thermal_odometry_cli.dataset.split import fold
     from thermal_odometry_cli.dataset.windows import Normalisation, make_windows
 
-    manifest = Manifest.read(config.data)
-    f = fold(manifest, config.fold)
-    frames = load_frames(config.data, acquisitions=list(f.train), pixels="celsius")
+    frames = load_frames(config.data, acquisitions=train_ids, pixels="celsius")
     w = make_windows(frames, config.nf, config.nr)
     if len(w.y) == 0:
         raise TrainingError(f"fold {config.fold} has no training windows at Nf={config.nf}")
     norm = Normalisation.fit(w.x)
-    return norm.apply(w.x), w.y, norm, manifest, list(f.train), list(f.test)
+    return norm.apply(w.x), w.y, norm
 
 
 def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
@@ -221,12 +218,17 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     """
     import torch
 
+    from thermal_odometry_cli.dataset.split import fold
     from thermal_odometry_cli.model.cnn import TARGET_SCALE, ThermalOdometryCNN, count_parameters
     from thermal_odometry_cli.progress import progress_bar
 
     out = config.run_dir
     device = torch.device(resolve_device(config.device))  # before any work: fail fast
-    x_np, y_np, norm, manifest, train_ids, test_ids = prepare(config)
+    manifest = Manifest.read(config.data)
+    split = fold(manifest, config.fold)
+    train_ids, test_ids = list(split.train), list(split.test)
+    # the fingerprint needs only the manifest: a finished run is skipped without
+    # loading a frame
     fp = fingerprint(manifest, train_ids)
     state: dict[str, Any] | None = None
     losses: list[float] = []
@@ -251,6 +253,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         losses = list(info["losses"])
         epoch_seconds = list(info.get("epoch_seconds", []))
 
+    x_np, y_np, norm = prepare(config, train_ids)
     threads = set_threads(config.threads)
     if device.type == "cuda":
         torch.backends.cudnn.deterministic = True
