@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pickle
 from collections.abc import Callable
@@ -21,11 +22,13 @@ from thermal_odometry_cli.errors import DatasetError
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
 from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, count_parameters, input_shape
 from thermal_odometry_cli.model.loss import berhu
+from thermal_odometry_cli.training import fit
 from thermal_odometry_cli.training.fit import (
     CHECKPOINT_FILE,
     RUN_FILE,
     TrainConfig,
     TrainingError,
+    denormals_flushed,
     load_checkpoint,
     train,
 )
@@ -204,6 +207,49 @@ def test_an_interrupted_run_resumes_to_the_same_result(
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(TrainingError, match="another recipe"):
         train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=3, threads=1, resume=True))
+
+
+def test_denormals_are_flushed_while_training_and_only_then() -> None:
+    def denormal() -> float:
+        return float(torch.tensor([1e-30]) * torch.tensor([1e-10]))  # 1e-40 in float32
+
+    if not torch.set_flush_denormal(False):  # off, as in a fresh process
+        pytest.skip("this CPU cannot flush denormals")
+    assert denormal() != 0.0
+    with denormals_flushed():
+        assert denormal() == 0.0
+    assert denormal() != 0.0
+
+
+def test_flushing_denormals_does_not_change_what_a_run_learns(
+    tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    denormals: list[int] = []  # in Adam's first moments, after each step
+    make_optimizer = fit.make_optimizer
+
+    def counting(model: torch.nn.Module, lr: float) -> torch.optim.Optimizer:
+        opt = make_optimizer(model, lr)
+
+        def count(o: torch.optim.Optimizer, *_: object) -> None:
+            m = [s["exp_avg"].abs() for s in o.state.values()]
+            denormals.append(sum(int(((a > 0) & (a < torch.finfo(a.dtype).tiny)).sum()) for a in m))
+
+        opt.register_step_post_hook(count)
+        return opt  # type: ignore[no-any-return]
+
+    monkeypatch.setattr(fit, "make_optimizer", counting)
+    # batches of 4: enough Adam steps that the first moments of units that get no
+    # gradient decay into the denormal range, as they do in a 40-epoch run
+    one = dict(data=tiny, fold=2, epochs=2, batch_size=4, threads=1)
+    flushed = train(TrainConfig(runs=tmp_path / "flushed", **one))  # type: ignore[arg-type]
+    assert sum(denormals) == 0
+    monkeypatch.setattr(fit, "denormals_flushed", contextlib.nullcontext)
+    kept = train(TrainConfig(runs=tmp_path / "kept", **one))  # type: ignore[arg-type]
+    assert sum(denormals) > 0  # so there was something to flush
+    assert flushed.losses == kept.losses
+    a = load_checkpoint(flushed.run_dir / CHECKPOINT_FILE)["model"]
+    b = load_checkpoint(kept.run_dir / CHECKPOINT_FILE)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")

@@ -4,75 +4,92 @@ processes; each in fp32 and in the opt-in bf16).
 
 Run on demand (not part of the test suite), on a quiet machine:
 
-    python -m tests.benchmarks.bench_sweep [--windows 12000] [--runs 4]
+    python -m tests.benchmarks.bench_sweep [--data DIR] [--runs 4] [--epochs 3] [--repeats 3]
 
-Each run trains the CNN (Nf=3, Nr=1, batch 32) for one epoch on the same
-synthetic windows. Baseline: the runs one after the other, each a plain
-DataLoader loop with all cores. Then the same runs with todo's loop
-(``training.fit.run_epoch``), one by one with all cores (``--jobs 1``), and
-two at a time, each in its own process with one torch thread (``--jobs 2``),
-in fp32 and with ``--precision bf16``. Reports seconds and the ratio to the
-baseline, all measured in the same run.
+Each run trains the CNN (Nf=3, Nr=1, batch 32) for ``--epochs`` epochs on
+fold 1's training windows of the simulated ``paper`` preset (26,591
+windows; see ``bench_train``), each in a fresh process. Baseline: the runs
+one after the other, each a plain DataLoader loop with all cores. Then the
+same runs with todo's loop (``training.fit.run_epoch``, denormals flushed):
+one by one with all cores (``--jobs 1``), and as many at a time as there are
+cores, each process with one torch thread (``--jobs N``), in fp32 and with
+``--precision bf16``. The time of a way is the wall time from the first
+process's start to the last one's end (process start and data loading
+included, as in a sweep), median over ``--repeats``; the ways take turns, and
+all are measured in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
-import numpy as np
-import torch
+from tests.benchmarks.bench_train import paper_windows, result, run_worker
+
+# (name, loop, runs side by side)
+WAYS = (
+    ("plain loop, one by one (baseline)", "plain", 1),
+    ("fp32, one by one (--jobs 1)", "todo", 1),
+    ("fp32, side by side, 1 thread each (--jobs {cores})", "todo", 0),
+    ("bf16, one by one (--jobs 1 --precision bf16)", "todo-bf16", 1),
+    ("bf16, side by side (--jobs {cores} --precision bf16)", "todo-bf16", 0),
+)
 
 
-def _data(n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    rng = np.random.default_rng(0)
-    x = torch.from_numpy(rng.normal(0, 1, (n, 3, 24, 32)).astype(np.float32))
-    y = torch.from_numpy(rng.uniform(-1, 1, n).astype(np.float32))
-    return x, y
-
-
-def _ours_one_thread(args: tuple[int, bool]) -> float:
-    from tests.benchmarks.bench_train import ours
-
-    n, bf16 = args
-    torch.set_num_threads(1)
-    x, y = _data(n)
-    return ours(x, y, 1, bf16=bf16)
+def sweep_seconds(
+    loop: str, windows: Path, runs: int, epochs: int, parallel: int
+) -> tuple[float, float]:
+    """Wall time of ``runs`` runs, ``parallel`` at a time (1: one by one with all cores),
+    and the part of it spent training (from the first start of training to the last end,
+    per group of runs side by side)."""
+    cores = os.cpu_count() or 1
+    threads = cores if parallel == 1 else 1
+    t = time.perf_counter()
+    training = 0.0
+    left = runs
+    while left:
+        procs = [run_worker(loop, windows, epochs, threads) for _ in range(min(parallel, left))]
+        spans = [result(p)["train_span"] for p in procs]
+        training += max(float(s[1]) for s in spans) - min(float(s[0]) for s in spans)  # type: ignore[index]
+        left -= len(procs)
+    return time.perf_counter() - t, training
 
 
 def main() -> None:
-    from tests.benchmarks.bench_train import ours, plain
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--windows", type=int, default=12000)
+    ap.add_argument("--data", type=Path, default=None, help="a dataset with folds")
     ap.add_argument("--runs", type=int, default=4)
+    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     cores = os.cpu_count() or 1
-    torch.set_num_threads(cores)
-    x, y = _data(args.windows)
-    t = time.perf_counter()
-    for _ in range(args.runs):
-        plain(x, y, 1)
-    serial = time.perf_counter() - t
-    print(f"{args.runs} runs of {args.windows} windows x 1 epoch, {cores} cores")
-    print(f"baseline: one by one, plain DataLoader loop, {cores} threads: {serial:6.1f} s")
-    for bf16 in (False, True):
-        name = "bf16" if bf16 else "fp32"
-        torch.set_num_threads(cores)
-        t = time.perf_counter()
-        for _ in range(args.runs):
-            ours(x, y, 1, bf16=bf16)
-        one = time.perf_counter() - t
-        t = time.perf_counter()
-        with ProcessPoolExecutor(max_workers=cores) as pool:
-            list(pool.map(_ours_one_thread, [(args.windows, bf16)] * args.runs))
-        side = time.perf_counter() - t
-        print(f"{name}, one by one, todo's loop (--jobs 1): {one:6.1f} s = {serial / one:.2f}x")
+    times: dict[str, list[float]] = {name: [] for name, _, _ in WAYS}
+    training: dict[str, list[float]] = {name: [] for name, _, _ in WAYS}
+    with paper_windows(args.data) as windows:
+        for r in range(args.repeats):
+            for name, loop, parallel in WAYS:
+                s, tr = sweep_seconds(loop, windows, args.runs, args.epochs, parallel or cores)
+                times[name].append(s)
+                training[name].append(tr)
+                print(
+                    f"repeat {r + 1} {name.format(cores=cores)}: {s:.1f} s, "
+                    f"{tr:.1f} s of it training",
+                    file=sys.stderr,
+                )
+    print(f"{args.runs} runs x {args.epochs} epochs, {cores} cores, median of {args.repeats}:\n")
+    print("| how | wall s | against the baseline | training s | against the baseline |")
+    print("|---|---|---|---|---|")
+    base = statistics.median(times[WAYS[0][0]])
+    base_tr = statistics.median(training[WAYS[0][0]])
+    for name, _, _ in WAYS:
+        s, tr = statistics.median(times[name]), statistics.median(training[name])
         print(
-            f"{name}, {cores} processes x 1 thread (--jobs {cores}): {side:6.1f} s "
-            f"= {serial / side:.2f}x"
+            f"| {name.format(cores=cores)} | {s:.1f} | {base / s:.2f}x "
+            f"| {tr:.1f} | {base_tr / tr:.2f}x |"
         )
 
 

@@ -25,6 +25,8 @@ import json
 import logging
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -161,6 +163,30 @@ def set_threads(threads: int | None) -> int:
     return n
 
 
+@contextmanager
+def denormals_flushed() -> Iterator[None]:
+    """Treat float32 denormals as zero on the CPU (FTZ/DAZ) inside the block.
+
+    Training makes denormals (values below about 1e-38) as it goes, and each
+    costs the CPU a slow microcode path: epochs after the first ran 1.3x
+    (1 thread) to 1.5x (2 threads) slower with them. They are far too small to
+    move a float32 weight, and a paper-preset run trained with them flushed
+    has the same weights, bit for bit, as one trained without (see
+    docs/benchmarks.md). The mode is per thread: it covers this thread and the
+    torch worker threads started inside the block (they inherit it), which is
+    every thread of a fresh ``todo train`` or sweep worker; it is turned off
+    again on this thread on the way out.
+    """
+    import torch
+
+    on = torch.set_flush_denormal(True)  # False where the CPU cannot
+    try:
+        yield
+    finally:
+        if on:
+            torch.set_flush_denormal(False)
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Load a checkpoint without running any code in it.
 
@@ -254,57 +280,62 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         epoch_seconds = list(info.get("epoch_seconds", []))
 
     x_np, y_np, norm = prepare(config, train_ids)
-    threads = set_threads(config.threads)
-    if device.type == "cuda":
-        torch.backends.cudnn.deterministic = True
-        torch.backends.cudnn.benchmark = False
-    torch.manual_seed(config.seed)
-    model = ThermalOdometryCNN(config.nf, config.nr).to(device)
-    opt = make_optimizer(model, config.lr)
-    gen = torch.Generator().manual_seed(config.seed)
-    start_epoch = 0
-    if state is not None:
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        gen.set_state(state["generator"])
-        start_epoch = int(state["epoch"])
-    x = torch.from_numpy(x_np).to(device).contiguous(memory_format=torch.channels_last)
-    y = torch.from_numpy(y_np / TARGET_SCALE).to(device)
-    bf16 = config.precision == "bf16"
-    n = len(y)
-    out.mkdir(parents=True, exist_ok=True)
-    bar = progress_bar(
-        total=config.epochs, desc=f"train fold {config.fold}", unit="epoch", enabled=show_progress
-    )
-    bar.update(start_epoch)
-    run_info = {
-        "software": f"thermal-odometry-cli {__version__}",
-        "torch": torch.__version__,
-        "recipe": config.recipe(),
-        "data": str(config.data),
-        "data_fingerprint": fp,
-        "train_acquisitions": train_ids,
-        "test_acquisitions": test_ids,
-        "normalisation": {"per_window_mean_removed": True, "scale": norm.scale},
-        "n_windows": n,
-        "params": count_parameters(model),
-        "threads": threads,
-        "device": device.type,
-    }
-    t0 = time.perf_counter()
-    model.train()
-    for epoch in range(start_epoch, config.epochs):
-        t_epoch = time.perf_counter()
-        perm = torch.randperm(n, generator=gen)
-        losses.append(run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16))
-        epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
-        bar.update(1)
-        bar.set_postfix_str(f"loss {losses[-1]:.5f}")
-        _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
-    bar.close()
-    return RunResult(
-        out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
-    )
+    # before torch starts its worker threads, so that they inherit the mode
+    with denormals_flushed():
+        threads = set_threads(config.threads)
+        if device.type == "cuda":
+            torch.backends.cudnn.deterministic = True
+            torch.backends.cudnn.benchmark = False
+        torch.manual_seed(config.seed)
+        model = ThermalOdometryCNN(config.nf, config.nr).to(device)
+        opt = make_optimizer(model, config.lr)
+        gen = torch.Generator().manual_seed(config.seed)
+        start_epoch = 0
+        if state is not None:
+            model.load_state_dict(state["model"])
+            opt.load_state_dict(state["optimizer"])
+            gen.set_state(state["generator"])
+            start_epoch = int(state["epoch"])
+        x = torch.from_numpy(x_np).to(device).contiguous(memory_format=torch.channels_last)
+        y = torch.from_numpy(y_np / TARGET_SCALE).to(device)
+        bf16 = config.precision == "bf16"
+        n = len(y)
+        out.mkdir(parents=True, exist_ok=True)
+        bar = progress_bar(
+            total=config.epochs,
+            desc=f"train fold {config.fold}",
+            unit="epoch",
+            enabled=show_progress,
+        )
+        bar.update(start_epoch)
+        run_info = {
+            "software": f"thermal-odometry-cli {__version__}",
+            "torch": torch.__version__,
+            "recipe": config.recipe(),
+            "data": str(config.data),
+            "data_fingerprint": fp,
+            "train_acquisitions": train_ids,
+            "test_acquisitions": test_ids,
+            "normalisation": {"per_window_mean_removed": True, "scale": norm.scale},
+            "n_windows": n,
+            "params": count_parameters(model),
+            "threads": threads,
+            "device": device.type,
+        }
+        t0 = time.perf_counter()
+        model.train()
+        for epoch in range(start_epoch, config.epochs):
+            t_epoch = time.perf_counter()
+            perm = torch.randperm(n, generator=gen)
+            losses.append(run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16))
+            epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
+            bar.update(1)
+            bar.set_postfix_str(f"loss {losses[-1]:.5f}")
+            _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
+        bar.close()
+        return RunResult(
+            out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
+        )
 
 
 def make_optimizer(model: Any, lr: float) -> Any:
