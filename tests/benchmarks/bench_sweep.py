@@ -13,10 +13,11 @@ one after the other, each a plain DataLoader loop with all cores. Then the
 same runs with todo's loop (``training.fit.run_epoch``, denormals flushed):
 one by one with all cores (``--jobs 1``), and as many at a time as there are
 cores, each process with one torch thread (``--jobs N``), in fp32 and with
-``--precision bf16``. The time of a way is the wall time from the first
-process's start to the last one's end (process start and data loading
-included, as in a sweep), median over ``--repeats``; the ways take turns, and
-all are measured in the same run.
+``--precision bf16``. Each way is timed twice: the wall time from the first
+process's start to the last one's end (start-up and loading the windows
+included, as in a sweep), and the training time alone (from the first run's
+start of training to the last run's end, per group of runs side by side).
+Medians over ``--repeats``; the ways take turns, all in the same run.
 """
 
 from __future__ import annotations

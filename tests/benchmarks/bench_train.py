@@ -67,37 +67,40 @@ def plain(x: torch.Tensor, y: torch.Tensor, epochs: int) -> list[float]:
     return seconds
 
 
-def ours(
-    x: torch.Tensor, y: torch.Tensor, epochs: int, *, bf16: bool = False, flush: bool = True
-) -> list[float]:
-    """``todo train``'s loop (``run_epoch``, denormals flushed); seconds per epoch."""
+def ours(x: torch.Tensor, y: torch.Tensor, epochs: int, *, bf16: bool = False) -> list[float]:
+    """``todo train``'s loop (``run_epoch``); seconds per epoch."""
     from thermal_odometry_cli.model.cnn import ThermalOdometryCNN
-    from thermal_odometry_cli.training.fit import denormals_flushed, make_optimizer, run_epoch
+    from thermal_odometry_cli.training.fit import make_optimizer, run_epoch
 
-    with denormals_flushed() if flush else contextlib.nullcontext():
-        torch.manual_seed(0)
-        model = ThermalOdometryCNN(3, 1)
-        opt = make_optimizer(model, 1e-3)
-        gen = torch.Generator().manual_seed(0)
-        xc = x.contiguous(memory_format=torch.channels_last)
-        seconds = []
-        for _ in range(epochs):
-            t = time.perf_counter()
-            run_epoch(model, opt, xc, y, torch.randperm(len(y), generator=gen), 32, bf16=bf16)
-            seconds.append(time.perf_counter() - t)
+    torch.manual_seed(0)
+    model = ThermalOdometryCNN(3, 1)
+    opt = make_optimizer(model, 1e-3)
+    gen = torch.Generator().manual_seed(0)
+    xc = x.contiguous(memory_format=torch.channels_last)
+    seconds = []
+    for _ in range(epochs):
+        t = time.perf_counter()
+        run_epoch(model, opt, xc, y, torch.randperm(len(y), generator=gen), 32, bf16=bf16)
+        seconds.append(time.perf_counter() - t)
     return seconds
 
 
 def worker(loop: str, windows: Path, epochs: int, threads: int) -> dict[str, object]:
     """One loop in this (fresh) process: what ``--worker`` prints as JSON."""
-    torch.set_num_threads(threads)
-    with np.load(windows) as f:
-        x, y = torch.from_numpy(f["x"]), torch.from_numpy(f["y"])
-    start = time.time()
-    if loop == "plain":
-        seconds = plain(x, y, epochs)
-    else:
-        seconds = ours(x, y, epochs, bf16=loop == "todo-bf16", flush=loop != "todo-denormals")
+    from thermal_odometry_cli.training.fit import denormals_flushed
+
+    flush = loop in ("todo", "todo-bf16")
+    with denormals_flushed() if flush else contextlib.nullcontext():
+        # as in todo train: threads set inside the block, so torch's worker
+        # threads (started by set_num_threads) inherit the mode
+        torch.set_num_threads(threads)
+        with np.load(windows) as f:
+            x, y = torch.from_numpy(f["x"]), torch.from_numpy(f["y"])
+        start = time.time()
+        if loop == "plain":
+            seconds = plain(x, y, epochs)
+        else:
+            seconds = ours(x, y, epochs, bf16=loop == "todo-bf16")
     return {
         "loop": loop,
         "windows": len(y),
