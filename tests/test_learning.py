@@ -190,23 +190,26 @@ def test_the_same_seed_gives_the_same_checkpoint(tiny: Path, tmp_path: Path) -> 
     assert a.losses == b.losses
 
 
+@pytest.mark.parametrize("augment", [False, True])
 def test_an_interrupted_run_resumes_to_the_same_result(
-    tiny: Path, tmp_path: Path, interrupt_after_first_epoch: Callable[[TrainConfig], None]
+    tiny: Path,
+    tmp_path: Path,
+    interrupt_after_first_epoch: Callable[[TrainConfig], None],
+    augment: bool,
 ) -> None:
-    whole = train(TrainConfig(data=tiny, runs=tmp_path / "w", fold=3, epochs=2, threads=1))
-    config = TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1)
+    recipe = {"data": tiny, "fold": 3, "epochs": 2, "threads": 1, "augment": augment}
+    whole = train(TrainConfig(runs=tmp_path / "w", **recipe))  # type: ignore[arg-type]
+    config = TrainConfig(runs=tmp_path / "r", **recipe)  # type: ignore[arg-type]
     interrupt_after_first_epoch(config)  # Ctrl-C right after the first epoch was saved
     with pytest.raises(TrainingError, match="holds a run already"):
         train(config)
-    resumed = train(
-        TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=2, threads=1, resume=True)
-    )
+    resumed = train(TrainConfig(runs=tmp_path / "r", resume=True, **recipe))  # type: ignore[arg-type]
     assert resumed.losses == whole.losses
     a = load_checkpoint(whole.run_dir / CHECKPOINT_FILE)["model"]
     b = load_checkpoint(resumed.run_dir / CHECKPOINT_FILE)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(TrainingError, match="another recipe"):
-        train(TrainConfig(data=tiny, runs=tmp_path / "r", fold=3, epochs=3, threads=1, resume=True))
+        train(TrainConfig(**{**recipe, "epochs": 3}, runs=tmp_path / "r", resume=True))  # type: ignore[arg-type]
 
 
 def test_denormals_are_flushed_while_training_and_only_then() -> None:

@@ -20,6 +20,10 @@ the median over ``--repeats`` of windows/s over all its epochs.
 - ``todo-denormals``: the same with denormals kept, to show what flushing
   them is worth.
 - ``todo-bf16``: ``todo``, under bf16 autocast (``--precision bf16``; opt-in).
+- ``todo-augment``: ``todo`` with ``--augment`` (``training.augment``; opt-in),
+  to show what augmentation costs.
+
+``--loops`` picks some of them (``plain`` is always run: it is the baseline).
 
 More than one epoch matters: denormals appear as training goes on, so the
 first epoch is faster than the rest for every loop that keeps them.
@@ -42,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-LOOPS = ("plain", "todo", "todo-denormals", "todo-bf16")
+LOOPS = ("plain", "todo", "todo-denormals", "todo-bf16", "todo-augment")
 
 
 def plain(x: torch.Tensor, y: torch.Tensor, epochs: int) -> list[float]:
@@ -67,9 +71,12 @@ def plain(x: torch.Tensor, y: torch.Tensor, epochs: int) -> list[float]:
     return seconds
 
 
-def ours(x: torch.Tensor, y: torch.Tensor, epochs: int, *, bf16: bool = False) -> list[float]:
+def ours(
+    x: torch.Tensor, y: torch.Tensor, epochs: int, *, bf16: bool = False, augment: bool = False
+) -> list[float]:
     """``todo train``'s loop (``run_epoch``); seconds per epoch."""
     from thermal_odometry_cli.model.cnn import ThermalOdometryCNN
+    from thermal_odometry_cli.training.augment import Augmenter
     from thermal_odometry_cli.training.fit import make_optimizer, run_epoch
 
     torch.manual_seed(0)
@@ -77,10 +84,13 @@ def ours(x: torch.Tensor, y: torch.Tensor, epochs: int, *, bf16: bool = False) -
     opt = make_optimizer(model, 1e-3)
     gen = torch.Generator().manual_seed(0)
     xc = x.contiguous(memory_format=torch.channels_last)
+    aug = Augmenter(y) if augment else None
     seconds = []
     for _ in range(epochs):
         t = time.perf_counter()
-        run_epoch(model, opt, xc, y, torch.randperm(len(y), generator=gen), 32, bf16=bf16)
+        perm = torch.randperm(len(y), generator=gen)
+        plan = (aug, aug.plan(len(y), gen)) if aug is not None else None
+        run_epoch(model, opt, xc, y, perm, 32, bf16=bf16, augment=plan)
         seconds.append(time.perf_counter() - t)
     return seconds
 
@@ -89,7 +99,7 @@ def worker(loop: str, windows: Path, epochs: int, threads: int) -> dict[str, obj
     """One loop in this (fresh) process: what ``--worker`` prints as JSON."""
     from thermal_odometry_cli.training.fit import denormals_flushed
 
-    flush = loop in ("todo", "todo-bf16")
+    flush = loop not in ("plain", "todo-denormals")
     with denormals_flushed() if flush else contextlib.nullcontext():
         # as in todo train: threads set inside the block, so torch's worker
         # threads (started by set_num_threads) inherit the mode
@@ -100,7 +110,7 @@ def worker(loop: str, windows: Path, epochs: int, threads: int) -> dict[str, obj
         if loop == "plain":
             seconds = plain(x, y, epochs)
         else:
-            seconds = ours(x, y, epochs, bf16=loop == "todo-bf16")
+            seconds = ours(x, y, epochs, bf16=loop == "todo-bf16", augment=loop == "todo-augment")
     return {
         "loop": loop,
         "windows": len(y),
@@ -151,6 +161,9 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="a dataset with folds")
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument(
+        "--loops", default=",".join(LOOPS), help="comma-separated, of " + ", ".join(LOOPS)
+    )
     ap.add_argument("--worker", choices=LOOPS, help=argparse.SUPPRESS)
     ap.add_argument("--windows-file", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help=argparse.SUPPRESS)
@@ -158,10 +171,13 @@ def main() -> None:
     if args.worker:
         print(json.dumps(worker(args.worker, args.windows_file, args.epochs, args.threads)))
         return
-    rates: dict[str, list[float]] = {loop: [] for loop in LOOPS}
+    loops = ["plain"] + [loop for loop in args.loops.split(",") if loop != "plain"]
+    if unknown := set(loops) - set(LOOPS):
+        ap.error(f"unknown loops: {', '.join(sorted(unknown))}")
+    rates: dict[str, list[float]] = {loop: [] for loop in loops}
     with paper_windows(args.data) as windows:
         for r in range(args.repeats):
-            for loop in LOOPS:
+            for loop in loops:
                 res = result(run_worker(loop, windows, args.epochs, args.threads))
                 secs = res["epoch_seconds"]
                 assert isinstance(secs, list)
@@ -175,7 +191,7 @@ def main() -> None:
     base = statistics.median(rates["plain"])
     print(f"| loop | windows/s (median of {args.repeats}) | against plain |")
     print("|---|---|---|")
-    for loop in LOOPS:
+    for loop in loops:
         m = statistics.median(rates[loop])
         print(f"| {loop} | {m:,.0f} | {m / base:.2f}x |")
     print(f"{args.threads} threads, {args.epochs} epochs, torch {torch.__version__}")

@@ -38,6 +38,15 @@ def runs_option(f: Any) -> Any:
     )(f)
 
 
+def augment_option(f: Any) -> Any:
+    return click.option(
+        "--augment",
+        is_flag=True,
+        help="Physically valid augmentation: windows of one speed mixed, windows turned "
+        "180 degrees with the label negated (not the paper's recipe; docs/training.md).",
+    )(f)
+
+
 def device_options(f: Any) -> Any:
     """``--device`` and ``--precision`` (train, sweep)."""
     f = click.option(
@@ -118,6 +127,7 @@ def _folds(data: Path, fold: str) -> list[int]:
     default=None,
     help="Torch threads (default: all cores).",
 )
+@augment_option
 @device_options
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
@@ -134,6 +144,7 @@ def train(
     lr: float,
     seed: int,
     threads: int | None,
+    augment: bool,
     device: str,
     precision: str,
     resume: bool,
@@ -147,11 +158,13 @@ def train(
     reverse Huber loss, a fixed seed (deterministic on CPU). Each fold's run
     directory (RUNS/nfN-nrR/fold-K) holds the checkpoint, the config, the
     normalisation, a fingerprint of the data, the per-epoch losses and the
-    package version. Needs folds (`todo split`).
+    package version. Needs folds (`todo split`). --augment adds physically
+    valid augmentation, which is not the paper's recipe.
 
     \b
     Examples:
       todo train --nf 3 --nr 1
+      todo train --nf 3 --nr 1 --augment --runs runs-augmented
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
       todo train --fold 1 --device cuda
@@ -173,6 +186,7 @@ def train(
             threads=threads,
             device=device,
             precision=precision,
+            augment=augment,
             resume=resume,
         )
         r = run_train(config, show_progress=not is_quiet(ctx, quiet))
@@ -389,6 +403,7 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     show_default=True,
     help="Runs side by side, one thread each (1: one run at a time, all threads).",
 )
+@augment_option
 @device_options
 @click.option(
     "--backend",
@@ -415,6 +430,7 @@ def sweep(
     epochs: int,
     seed: int,
     jobs: int,
+    augment: bool,
     device: str,
     precision: str,
     backend: str,
@@ -461,6 +477,7 @@ def sweep(
         jobs=jobs,
         device=device,
         precision=precision,
+        augment=augment,
         backend=backend,
         address=address,
     )

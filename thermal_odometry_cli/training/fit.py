@@ -35,6 +35,7 @@ from thermal_odometry_cli import __version__
 from thermal_odometry_cli.dataset.files import atomic_write, atomic_write_text
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.training.augment import Augmenter
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +46,7 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 # Recipe keys added after the first runs were made: left out of the recipe while
 # at their default, so a run made before they existed is still the same run.
-_LATER_KEYS = {"precision": "fp32"}
+_LATER_KEYS: dict[str, Any] = {"precision": "fp32", "augment": False}
 
 
 class TrainingError(ThermalOdometryError):
@@ -67,6 +68,8 @@ class TrainConfig:
         device: ``auto`` (CUDA when present), ``cpu`` or ``cuda``. Not part of
             the recipe: a run finished on one device is not redone on another.
         precision: ``fp32`` (the paper's) or ``bf16`` (autocast; part of the recipe).
+        augment: Physically valid augmentation (:mod:`.augment`; not the
+            paper's, part of the recipe).
         resume: Continue an interrupted run instead of refusing it.
     """
 
@@ -82,6 +85,7 @@ class TrainConfig:
     threads: int | None = None
     device: str = "auto"
     precision: str = "fp32"
+    augment: bool = False
     resume: bool = False
 
     def __post_init__(self) -> None:
@@ -300,6 +304,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         y = torch.from_numpy(y_np / TARGET_SCALE).to(device)
         bf16 = config.precision == "bf16"
         n = len(y)
+        aug = Augmenter(y) if config.augment else None
         out.mkdir(parents=True, exist_ok=True)
         bar = progress_bar(
             total=config.epochs,
@@ -327,7 +332,10 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         for epoch in range(start_epoch, config.epochs):
             t_epoch = time.perf_counter()
             perm = torch.randperm(n, generator=gen)
-            losses.append(run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16))
+            plan = (aug, aug.plan(n, gen)) if aug is not None else None
+            losses.append(
+                run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16, augment=plan)
+            )
             epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
             bar.update(1)
             bar.set_postfix_str(f"loss {losses[-1]:.5f}")
@@ -349,13 +357,22 @@ def make_optimizer(model: Any, lr: float) -> Any:
 
 
 def run_epoch(
-    model: Any, opt: Any, x: Any, y: Any, perm: Any, batch_size: int, *, bf16: bool = False
+    model: Any,
+    opt: Any,
+    x: Any,
+    y: Any,
+    perm: Any,
+    batch_size: int,
+    *,
+    bf16: bool = False,
+    augment: tuple[Augmenter, dict[str, Any]] | None = None,
 ) -> float:
     """One epoch in ``perm``'s order; the mean berHu loss over the windows.
 
     The whole inner loop of training: batches are slices of one in-memory
     tensor (``x`` channels_last, on the model's device), no per-sample Python
     work, and the loss is summed on the device in float64 (no host sync per step).
+    ``augment``: an :class:`~.augment.Augmenter` and its plan for this epoch.
     """
     import torch
 
@@ -367,9 +384,13 @@ def run_epoch(
     for i in range(0, len(perm), batch_size):
         idx = perm[i : i + batch_size]
         opt.zero_grad(set_to_none=True)
+        if augment is None:
+            xb, yb = x[idx], y[idx]
+        else:
+            xb, yb = augment[0].apply(x, y, idx, augment[1])
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            pred = model(x[idx])
-        loss = berhu(pred.float(), y[idx])
+            pred = model(xb)
+        loss = berhu(pred.float(), yb)
         loss.backward()  # type: ignore[no-untyped-call]
         opt.step()
         total += loss.detach().double() * len(idx)

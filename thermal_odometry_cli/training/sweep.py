@@ -86,6 +86,7 @@ class SweepConfig:
     jobs: int = 1
     device: str = "auto"
     precision: str = "fp32"
+    augment: bool = False
     backend: str = "local"  # or "ray"
     address: str | None = None  # Ray: None starts a local instance (or uses RAY_ADDRESS)
 
@@ -122,6 +123,7 @@ class Run(NamedTuple):
     threads: int | None
     device: str
     precision: str
+    augment: bool
 
 
 Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
@@ -163,7 +165,14 @@ def run_sweep(
     threads = 1 if config.jobs > 1 or on_ray else None
     # absolute paths: a Ray worker may start in another directory
     data, runs = Path(config.data).absolute(), Path(config.runs).absolute()
-    recipe = (config.epochs, config.seed, threads, config.device, config.precision)
+    recipe = (
+        config.epochs,
+        config.seed,
+        threads,
+        config.device,
+        config.precision,
+        config.augment,
+    )
     work = [Run(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
     t0 = time.perf_counter()
