@@ -3,11 +3,13 @@
 Run on demand (not part of the test suite; about 30 minutes on 2 cores):
 
     python -m tests.benchmarks.paper_results [--data paper-sim] [--runs paper-runs] [--threads 2]
+        [--augment]
 
 Simulates the `paper` preset into --data if it is not there, writes the garden
 folds, trains Nf=3, Nr=1 for 40 epochs on every fold (skipping finished runs),
 evaluates the CNN and the phase-correlation baseline on every fold, and
-prints a markdown table for docs/results.md. The numbers are simulated.
+prints a markdown table for docs/results.md. ``--augment`` trains with
+``todo train --augment`` (give it its own --runs). The numbers are simulated.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, default=Path("paper-runs"))
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--augment", action="store_true")
     args = ap.parse_args()
     if not (args.data / MANIFEST_FILE).exists():
         simulate_dataset(SimulateConfig(data=args.data, preset="paper"))
@@ -42,6 +45,7 @@ def main() -> None:
                 fold=f.fold,
                 epochs=args.epochs,
                 threads=args.threads,
+                augment=args.augment,
                 resume=True,
             )
         )

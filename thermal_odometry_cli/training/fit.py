@@ -304,7 +304,7 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         y = torch.from_numpy(y_np / TARGET_SCALE).to(device)
         bf16 = config.precision == "bf16"
         n = len(y)
-        aug = Augmenter(y) if config.augment else None
+        aug = Augmenter(y, manifest.sensor.reading_pattern) if config.augment else None
         out.mkdir(parents=True, exist_ok=True)
         bar = progress_bar(
             total=config.epochs,
