@@ -20,6 +20,7 @@ from thermal_odometry_cli.dataset.split import make_folds, read_folds
 from thermal_odometry_cli.dataset.windows import downsample, make_windows, window_starts
 from thermal_odometry_cli.errors import DatasetError
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+from thermal_odometry_cli.evaluation.metrics import heading_errors, window_heading_errors
 from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, count_parameters, input_shape
 from thermal_odometry_cli.model.loss import berhu
 from thermal_odometry_cli.training import fit
@@ -326,6 +327,27 @@ def shifted_frames(shifts_px: list[float], seed: int = 0) -> np.ndarray:
     return np.stack(out)
 
 
+@pytest.mark.parametrize("nf", [2, 3, 4, 7])
+def test_odometry_puts_each_window_speed_at_its_centre(nf: int) -> None:
+    # a servo sweeping +-90 deg and reversing every 3 s, seen at 8 fps for 60 s
+    fps = 8.0
+    t = np.arange(480) / fps
+    angle = 90.0 * np.sin(2 * np.pi * t / 6.0)
+    starts = np.arange(len(t) - nf + 1)
+    exact = (angle[starts + nf - 1] - angle[starts]) * fps / (nf - 1)  # a perfect estimator
+    got = window_heading_errors(angle, nf, starts, exact, fps, (1.0,))["1s"]
+    if nf == 2:  # a pair measures its interval exactly
+        assert got < 1e-9
+    # what is left is what a window's mean cannot see of the curvature: ~ (Nf - 1)^2
+    assert got < 0.12 * (nf - 1) ** 2, got
+    # the speed on the window's middle frame instead lags half a frame (a whole
+    # frame at even Nf): degrees of error at every reversal
+    every = np.zeros(len(t))
+    every[starts + nf // 2] = exact
+    lagged = heading_errors(every, angle, fps, (1.0,))["1s"]
+    assert lagged > 4.0 and lagged > 1.9 * got, (lagged, got)
+
+
 @pytest.mark.parametrize("shift", [1.45, -4.36, 8.73, 14.5])  # 20, -60, 120, 200 deg/s
 def test_the_baseline_recovers_a_known_shift(shift: float) -> None:
     from thermal_odometry_cli.evaluation.baseline import baseline_speeds
@@ -406,13 +428,16 @@ def test_split_train_eval_baseline_and_demo_commands(tiny: Path, tmp_path: Path)
         assert key in metrics
     assert metrics["mse"] == pytest.approx(metrics["rmse"] ** 2)
     assert metrics["mse_normalized"] == pytest.approx(metrics["mse"] / 200**2)
+    # the baseline's odometry beside the CNN's, over the same horizons
+    assert metrics["baseline"]["heading_rmse_deg"].keys() == metrics["heading_rmse_deg"].keys()
     assert (tmp_path / "runs/nf3-nr1/fold-2/eval-fold-2-pred-vs-true.png").exists()
     bad = runner.invoke(
         cli, ["eval", "--fold", "2", "--nf", "3", "--run", runs, "--data", str(tiny)]
     )
     assert bad.exit_code == 2
     result = runner.invoke(cli, ["baseline", "--fold", "1", "--data", str(tiny), "--json"])
-    assert json.loads(result.output)["params"] == 0
+    base = json.loads(result.output)
+    assert base["params"] == 0 and set(base["heading_rmse_deg"]) >= {"1s", "10s"}
     result = runner.invoke(
         cli, ["demo", "--data", str(tiny), "--runs", str(tmp_path / "demo"), "--epochs", "1", "-q"]
     )

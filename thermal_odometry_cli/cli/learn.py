@@ -268,15 +268,26 @@ def evaluate(
     result, base = evaluate_with_baseline(data, fold_k, checkpoint, plots)
     result["baseline"] = {
         k: base[k]
-        for k in ("model", "n_windows", "mse", "rmse", "mae", "mse_normalized", "rmse_px")
+        for k in (
+            "model",
+            "n_windows",
+            "mse",
+            "rmse",
+            "mae",
+            "mse_normalized",
+            "rmse_px",
+            "heading_rmse_deg",
+        )
     }
     if as_json:
         echo_json(result)
     else:
         click.echo(format_result(result))
+        h = ", ".join(f"{k} {v:.1f} deg" for k, v in base["heading_rmse_deg"].items())
         click.echo(
             f"  beside it, the phase-correlation baseline on the same windows: RMSE "
-            f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}"
+            f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}; "
+            f"heading error after {h}"
         )
         click.echo(f"  plots: {plots}/eval-fold-{fold_k}-*.png")
 

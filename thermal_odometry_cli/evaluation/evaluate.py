@@ -12,7 +12,7 @@ from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
-from thermal_odometry_cli.evaluation.metrics import heading_errors, regression_metrics
+from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
 
 HORIZONS_S = (1.0, 10.0, 60.0)
 
@@ -47,6 +47,15 @@ def _all_windows(frames: Frames, nf: int, nr: int) -> Windows:
         return make_windows(frames, nf, nr)
     finally:
         frames.segment_id = seg
+
+
+def _heading(
+    frames: Frames, nf: int, starts: np.ndarray, speeds: np.ndarray, fps: float
+) -> dict[str, float]:
+    """Rotational odometry over the test acquisition: ``speeds`` of the windows at
+    ``starts`` (every frame: :func:`_all_windows`) against the servo's angle."""
+    angle = frames.angle_deg.astype(np.float64)
+    return window_heading_errors(angle, nf, starts, speeds, fps, HORIZONS_S)
 
 
 def _result(
@@ -113,14 +122,9 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     pred = predict(model, scale, w.x)
     s = manifest.sensor
     result = _result(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred)
-    # Rotational odometry: integrate the prediction at every frame of the test acquisition.
     allw = _all_windows(frames, nf, nr)
-    every = np.full(len(frames), np.nan)
-    every[allw.start + nf // 2] = predict(model, scale, allw.x)
-    every = np.where(np.isnan(every), 0.0, every)
-    result["heading_rmse_deg"] = heading_errors(
-        every, frames.angle_deg.astype(np.float64), s.fps, HORIZONS_S
-    )
+    speeds = predict(model, scale, allw.x)
+    result["heading_rmse_deg"] = _heading(frames, nf, allw.start, speeds, s.fps)
     return result
 
 
@@ -132,13 +136,21 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k)
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
-    w = make_windows(frames, max(nf, 2), 1)
+    n = max(nf, 2)
+    w = make_windows(frames, n, 1)
     s = manifest.sensor
-    assert frames.pixels is not None  # loaded as celsius
-    pred = window_speeds(
-        frames.pixels, w.start, max(nf, 2), s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
-    )
-    return _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
+    pixels = frames.pixels
+    assert pixels is not None  # loaded as celsius
+
+    def speeds(starts: np.ndarray) -> np.ndarray:
+        return window_speeds(
+            pixels, starts, n, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
+        )
+
+    result = _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, speeds(w.start))
+    allw = _all_windows(frames, n, 1)
+    result["heading_rmse_deg"] = _heading(frames, n, allw.start, speeds(allw.start), s.fps)
+    return result
 
 
 def evaluate_with_baseline(

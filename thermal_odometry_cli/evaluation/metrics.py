@@ -90,3 +90,42 @@ def heading_errors(
         n = min(len(est), len(true))
         out[f"{h:g}s"] = float(np.sqrt(np.mean((est[:n] - true[:n]) ** 2)))
     return out
+
+
+def window_heading_errors(
+    angle_deg: np.ndarray,
+    nf: int,
+    starts: np.ndarray,
+    speeds: np.ndarray,
+    fps: float,
+    horizons_s: tuple[float, ...],
+) -> dict[str, float]:
+    """:func:`heading_errors` for speeds estimated from windows of ``nf`` frames.
+
+    A window starting at frame ``s`` measures the mean speed over frames ``s`` to
+    ``s + nf - 1``, centred at ``s + (nf - 1) / 2``; the speed that carries the
+    heading from frame ``i`` to ``i + 1`` is centred at ``i + 0.5``. So at even Nf
+    a window gives the speed of the interval at its centre, and at odd Nf each
+    interval takes the mean of the two windows centred half a frame either side.
+    (Putting the speed on the window's middle frame instead lags half a frame,
+    which costs degrees at every reversal.) Intervals no window covers (at a drop,
+    and at the ends) count as still.
+
+    Example:
+        >>> angle = 50.0 * (np.arange(40) / 8.0) ** 2  # accelerating at 100 deg/s^2
+        >>> starts = np.arange(39)
+        >>> speeds = (angle[starts + 1] - angle[starts]) * 8.0  # exact 2-frame speeds
+        >>> window_heading_errors(angle, 2, starts, speeds, 8.0, (1.0,))
+        {'1s': 0.0}
+    """
+    pos = np.asarray(starts, np.float64) + (nf - 1) / 2 - 0.5  # interval index, maybe .5
+    lo = np.floor(pos).astype(np.int64)
+    frac = pos - lo
+    n = len(angle_deg)
+    total, weight = np.zeros(n + 1), np.zeros(n + 1)
+    for at, w in ((lo, 1.0 - frac), (lo + 1, frac)):
+        ok = (w > 0) & (at >= 0) & (at < n)
+        np.add.at(total, at[ok], (w * speeds)[ok])
+        np.add.at(weight, at[ok], w[ok])
+    every = np.where(weight > 0, total / np.where(weight > 0, weight, 1.0), 0.0)[:n]
+    return heading_errors(every, angle_deg, fps, horizons_s)
