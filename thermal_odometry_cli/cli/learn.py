@@ -42,8 +42,8 @@ def augment_option(f: Any) -> Any:
     return click.option(
         "--augment",
         is_flag=True,
-        help="Physically valid augmentation: windows of one speed mixed, windows turned "
-        "180 degrees with the label negated (not the paper's recipe; docs/training.md).",
+        help="Physically valid augmentation: windows of one speed mixed, windows mirrored "
+        "with the label negated (not the paper's recipe; docs/training.md).",
     )(f)
 
 

@@ -139,17 +139,16 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict
     n = max(nf, 2)
     w = make_windows(frames, n, 1)
     s = manifest.sensor
-    pixels = frames.pixels
-    assert pixels is not None  # loaded as celsius
-
-    def speeds(starts: np.ndarray) -> np.ndarray:
-        return window_speeds(
-            pixels, starts, n, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
-        )
-
-    result = _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, speeds(w.start))
+    assert frames.pixels is not None  # loaded as celsius
+    # every frame's window once (for odometry); the segments' windows are among them,
+    # and a pair's shift does not depend on the batch it is estimated in
     allw = _all_windows(frames, n, 1)
-    result["heading_rmse_deg"] = _heading(frames, n, allw.start, speeds(allw.start), s.fps)
+    every = window_speeds(
+        frames.pixels, allw.start, n, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
+    )
+    pred = every[np.searchsorted(allw.start, w.start)]
+    result = _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
+    result["heading_rmse_deg"] = _heading(frames, n, allw.start, every, s.fps)
     return result
 
 

@@ -122,10 +122,10 @@ def window_heading_errors(
     lo = np.floor(pos).astype(np.int64)
     frac = pos - lo
     n = len(angle_deg)
-    total, weight = np.zeros(n + 1), np.zeros(n + 1)
+    total, weight = np.zeros(n), np.zeros(n)
     for at, w in ((lo, 1.0 - frac), (lo + 1, frac)):
         ok = (w > 0) & (at >= 0) & (at < n)
         np.add.at(total, at[ok], (w * speeds)[ok])
         np.add.at(weight, at[ok], w[ok])
-    every = np.where(weight > 0, total / np.where(weight > 0, weight, 1.0), 0.0)[:n]
+    every = np.where(weight > 0, total / np.where(weight > 0, weight, 1.0), 0.0)
     return heading_errors(every, angle_deg, fps, horizons_s)
