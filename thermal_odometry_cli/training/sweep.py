@@ -244,7 +244,7 @@ def _run_on_ray(
             where = config.address or "RAY_ADDRESS or a local instance"
             raise SweepError(f"cannot start or join Ray ({where}): {e}") from None
     try:
-        resources = ray.cluster_resources()  # type: ignore[no-untyped-call]
+        resources = ray.cluster_resources()
         cluster_gpus = int(resources.get("GPU", 0))
         # auto is decided here, for the whole cluster: a task that asks for no GPU
         # must not take one Ray does not count
