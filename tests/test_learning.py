@@ -452,5 +452,5 @@ def test_eval_refuses_a_run_on_acquisitions_it_trained_on(tiny: Path, tmp_path: 
         evaluate_model(tiny, 2, r.run_dir / CHECKPOINT_FILE)
     text = tmp_path / "notes.pt"
     text.write_text("hello")
-    with pytest.raises(TrainingError, match="refusing"):
+    with pytest.raises(TrainingError, match="not a checkpoint"):
         load_checkpoint(text)

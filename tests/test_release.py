@@ -42,10 +42,10 @@ def sha(p: Path) -> str:
 def test_rebuilding_gives_the_same_archive_even_after_touching_every_file(
     data: Path, config: Path, tmp_path: Path
 ) -> None:
-    _, a = build_release(data, "1.0.0", config, tmp_path / "a")
+    a = build_release(data, "1.0.0", config, tmp_path / "a").archive
     for p in data.rglob("*"):
         os.utime(p, (1_000_000_000, 1_000_000_000))
-    _, b = build_release(data, "1.0.0", config, tmp_path / "b")
+    b = build_release(data, "1.0.0", config, tmp_path / "b").archive
     assert sha(a) == sha(b)
     assert (a.parent / (a.name + ".sha256")).read_text().split()[0] == sha(a)
     with tarfile.open(a) as tar:
@@ -73,7 +73,8 @@ def test_a_version_is_never_overwritten_and_an_invalid_dataset_is_refused(
 def test_sha256sums_checks_with_sha256sum_and_a_flipped_byte_fails_verify(
     data: Path, config: Path, tmp_path: Path
 ) -> None:
-    target, archive = build_release(data, "1.0.0", config, tmp_path)
+    built = build_release(data, "1.0.0", config, tmp_path)
+    target, archive = built.directory, built.archive
     if shutil.which("sha256sum"):
         subprocess.run(
             ["sha256sum", "-c", "--strict", "--quiet", "SHA256SUMS"], cwd=target, check=True
@@ -93,7 +94,7 @@ def test_sha256sums_checks_with_sha256sum_and_a_flipped_byte_fails_verify(
 
 def test_croissant_validates_and_reads_frames(data: Path, config: Path, tmp_path: Path) -> None:
     mlc = pytest.importorskip("mlcroissant")
-    target, _ = build_release(data, "1.0.0", config, tmp_path)
+    target = build_release(data, "1.0.0", config, tmp_path).directory
     jsonld = target / "croissant.json"
     exe = shutil.which("mlcroissant") or str(Path(os.sys.executable).parent / "mlcroissant")
     subprocess.run([exe, "validate", "--jsonld", str(jsonld)], check=True, capture_output=True)
@@ -109,7 +110,7 @@ def test_hugging_face_datasets_reads_the_card_configs(
     data: Path, config: Path, tmp_path: Path
 ) -> None:
     datasets = pytest.importorskip("datasets")
-    target, _ = build_release(data, "1.0.0", config, tmp_path)
+    target = build_release(data, "1.0.0", config, tmp_path).directory
     card = (target / "README.md").read_text()
     files = [line.strip()[2:] for line in card.splitlines() if line.startswith("    - data/")]
     ds = datasets.load_dataset("parquet", data_files=[str(target / f) for f in files[:1]])
@@ -119,7 +120,7 @@ def test_hugging_face_datasets_reads_the_card_configs(
 def test_card_and_datasheet_say_what_the_data_says(
     data: Path, config: Path, tmp_path: Path
 ) -> None:
-    target, _ = build_release(data, "1.0.0", config, tmp_path)
+    target = build_release(data, "1.0.0", config, tmp_path).directory
     card = (target / "README.md").read_text()
     assert card.startswith("---\nlicense: cc-by-4.0\ntask_categories:\n- robotics\n")
     assert "- config_name: fold-2" in card and "Simulated data" in card
@@ -181,10 +182,12 @@ def test_release_commands(data: Path, tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
     result = runner.invoke(cli, ["release", "init", "--data", str(data)])
-    assert result.output == "wrote release.toml: answer its questions, then `todo release`\n"
+    assert result.output == (
+        f"wrote release.toml: answer its questions, then `todo release --data {data}`\n"
+    )
     assert runner.invoke(cli, ["release", "init", "--data", str(data)]).exit_code == 1
     result = runner.invoke(cli, ["release", "--data", str(data)])
     assert result.exit_code == 0, result.output
-    assert result.output.startswith("built dist/thermal-odometry-0.1.0\n")
+    assert result.stdout.startswith("built dist/thermal-odometry-0.1.0\n")
     result = runner.invoke(cli, ["release", "verify", "dist/thermal-odometry-0.1.0.tar.gz"])
     assert result.exit_code == 0 and result.output.startswith("ok: ")

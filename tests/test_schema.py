@@ -69,7 +69,7 @@ def test_invalid_values_are_refused_with_where_they_are(
 def test_missing_manifest_says_what_to_run(tmp_path: Path) -> None:
     with pytest.raises(ManifestError, match="does not exist"):
         Manifest.read(tmp_path / "nowhere")
-    with pytest.raises(ManifestError, match="todo repair"):
+    with pytest.raises(ManifestError, match="is not a dataset"):
         Manifest.read(tmp_path)
 
 

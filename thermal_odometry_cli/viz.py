@@ -5,14 +5,22 @@ matplotlib is imported here only, and only when a picture is drawn.
 
 from __future__ import annotations
 
+import difflib
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import NO_SEGMENT, Manifest
 from thermal_odometry_cli.errors import ThermalOdometryError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from matplotlib.image import AxesImage
+    from matplotlib.text import Text
 
 
 class ViewError(ThermalOdometryError):
@@ -27,6 +35,52 @@ class ViewResult:
     last_index: int
     vmin_c: float
     vmax_c: float
+
+
+def _check_request(root: Path, acquisition_id: str, out: Path) -> None:
+    """Refuse, before reading any frame, what cannot be drawn as asked."""
+    info = f"`todo info --data {shlex.quote(str(root))}` lists them"
+    if not acquisition_id.strip():
+        raise ViewError(f"give an acquisition id, e.g. garden-01; {info}")
+    if out.suffix.lower() not in (".gif", ".png"):
+        raise ViewError(f"--out must end in .gif or .png, got {out.name!r}")
+    folder = out.parent
+    if not folder.is_dir():
+        raise ViewError(
+            f"cannot write {out}: folder {shlex.quote(str(folder))} does not exist; create it or "
+            "pick another --out"
+        )
+    ids = [a.id for a in Manifest.read(root).acquisitions]
+    if acquisition_id not in ids:
+        close = difflib.get_close_matches(acquisition_id, ids, n=1)
+        known = f"it has {', '.join(ids[:6])}" if ids else "it has none yet"
+        if len(ids) > 6:
+            known += f" and {len(ids) - 6} more"
+        if close:
+            known = f"did you mean {close[0]}? {known}"
+        raise ViewError(f"no acquisition {acquisition_id!r} in {root} ({known}); {info}")
+
+
+def _gif_figure(first: np.ndarray, vmin: float, vmax: float) -> tuple[Figure, AxesImage, Text]:
+    """The GIF's figure laid out for ``first`` frame: (figure, image, title).
+
+    The layout is computed once, with the colour bar and its label inside the
+    figure, then frozen: every frame of a GIF has the same size, and nothing
+    may move from one frame to the next.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.8, 3.3), dpi=80, layout="constrained")
+    im = ax.imshow(first, cmap="inferno", vmin=vmin, vmax=vmax, interpolation="nearest")
+    fig.colorbar(im, ax=ax, label="degC")
+    ax.set_axis_off()
+    title = ax.set_title(f"#0\n{_label(0.0, 0)}", fontsize=9)  # two lines, as every frame's
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
+    return fig, im, title
 
 
 def _label(speed: float, segment: int) -> str:
@@ -51,15 +105,14 @@ def view_acquisition(
     its speed.
 
     Raises:
-        ViewError: a bad range or file type.
-        ManifestError: no such acquisition.
+        ViewError: an empty or unknown acquisition id, a file type other than
+            .gif or .png, a folder for ``out`` that does not exist, or a bad range.
+        ManifestError: no dataset at ``root``.
     """
+    _check_request(root, acquisition_id, out)
     suffix = out.suffix.lower()
-    if suffix not in (".gif", ".png"):
-        raise ViewError(f"--out must end in .gif or .png, got {out.name!r}")
     if frames < 1 or start < 0:
         raise ViewError("--frames must be >= 1 and --start >= 0")
-    Manifest.read(root).acquisition(acquisition_id)  # a clear error for a wrong id
     data = load_frames(root, acquisitions=[acquisition_id], pixels="celsius")
     assert data.pixels is not None
     if start >= len(data):
@@ -77,11 +130,7 @@ def view_acquisition(
     if suffix == ".gif":
         from matplotlib.animation import PillowWriter
 
-        fig, ax = plt.subplots(figsize=(4.8, 4.0), dpi=80)
-        im = ax.imshow(pix[0], cmap="inferno", vmin=vmin, vmax=vmax, interpolation="nearest")
-        fig.colorbar(im, ax=ax, label="degC", fraction=0.035)
-        ax.set_axis_off()
-        title = ax.set_title("", fontsize=9)
+        fig, im, title = _gif_figure(pix[0], vmin, vmax)
         writer = PillowWriter(fps=max(1, round(fps or data.fps)))
         with writer.saving(fig, str(out), dpi=80):
             for k in range(len(pix)):

@@ -2,13 +2,16 @@
 
 Only modules under ``cli/`` import click. Library errors
 (:class:`~thermal_odometry_cli.errors.ThermalOdometryError`) become a one-line
-``Error: ...`` with exit status 1; bad flag combinations raise
+``Error: ...`` with exit status 1; so do the operating system's refusals
+(``OSError``: a read-only folder, permission denied, a missing folder, a full
+disk), which name the file and what to do. Bad flag combinations raise
 ``click.UsageError`` (exit 2); Ctrl-C exits 130; anything else is a bug and
 keeps its traceback.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import sys
@@ -33,9 +36,49 @@ class TodoGroup(click.Group):
             return super().invoke(ctx)
         except ThermalOdometryError as e:
             raise click.ClickException(str(e)) from e
+        except OSError as e:
+            if e.errno == errno.EPIPE:  # stdout closed by `| head`: click's own handling
+                raise
+            logging.getLogger("thermal_odometry_cli").debug("OSError", exc_info=True)
+            raise click.ClickException(describe_os_error(e)) from e
         except KeyboardInterrupt:
             click.echo("Interrupted.", err=True)
             sys.exit(EXIT_INTERRUPTED)
+
+
+_OS_HINTS = {
+    errno.EROFS: "it is on a read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.ENOENT: "no such file or folder",
+    errno.ENOTDIR: "a part of the path is not a folder",
+    errno.EISDIR: "it is a folder, not a file",
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+}
+
+
+def describe_os_error(e: OSError) -> str:
+    """One line for an ``OSError``: the file, what went wrong, what to do.
+
+    Example: ``OSError(errno.EROFS, "Read-only file system", "data/x")`` reads
+    "cannot write data/x: it is on a read-only file system; write somewhere
+    else (--data, --runs, --out or --plots) or make it writable".
+    """
+    what = _OS_HINTS.get(e.errno or 0, e.strerror or str(e))
+    name = e.filename if e.filename is not None else None
+    if e.errno in (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT):
+        full = e.errno in (errno.ENOSPC, errno.EDQUOT)
+        fix = (
+            "free some space or write elsewhere"
+            if full
+            else "write somewhere else (--data, --runs, --out or --plots) or make it writable"
+        )
+        verb = "write" if full or e.errno == errno.EROFS else "use"
+        return f"cannot {verb} {name}: {what}; {fix}" if name else f"{what}; {fix}"
+    if e.errno in (errno.ENOENT, errno.ENOTDIR):
+        return f"{name}: {what}; check the path (or create the folder first)"
+    return f"{name}: {what}" if name else what
 
 
 class _EchoHandler(logging.Handler):
@@ -107,3 +150,48 @@ def lens_option(f: F) -> F:
         show_default=True,
         help="BAB: 55 x 35 deg; BAA: 110 x 75 deg.",
     )(f)
+
+
+class FiniteFloat(click.FloatRange):
+    """A float option that refuses ``inf`` and ``nan``, which ``click.FloatRange`` accepts.
+
+    Takes ``click.FloatRange``'s bounds. ``--noise-scale inf`` is then a usage
+    error (exit 2) naming the option, not a dataset of infinities.
+    """
+
+    name = "float"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        import math
+
+        number = click.FLOAT.convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return super().convert(number, param, ctx)
+
+
+class FrameCount(click.types.IntParamType):
+    """A number of frames (a whole number, at least ``minimum``), with errors in frames.
+
+    ``click.IntRange`` says "'abc' is not a valid integer range"; this says
+    "'abc' is not a whole number of frames".
+    """
+
+    name = "frames"
+
+    def __init__(self, minimum: int = 1) -> None:
+        self.minimum = minimum
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            n = value
+        else:
+            try:
+                n = int(str(value).strip())
+            except ValueError:
+                self.fail(f"{value!r} is not a whole number of frames.", param, ctx)
+        if n < self.minimum:
+            self.fail(f"{n} is too few frames (at least {self.minimum}).", param, ctx)
+        return n

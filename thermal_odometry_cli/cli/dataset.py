@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import click
@@ -50,11 +51,14 @@ def info(data: Path, as_json: bool) -> None:
 def validate(ctx: click.Context, data: Path, as_json: bool, strict: bool, quiet: bool) -> None:
     """Check a dataset: exit 0 when clean, 1 when anything is wrong.
 
-    Checks the manifest, every shard (present, sha256, readable, schema, frame
-    counts), frame indices and timestamps (order, frame rate, drops), pixels
-    (range -40..300 degC, dead frames), labels (NaN, speed range, segments
-    that disagree on speed), acquisition ids and environments. Each problem is
-    listed with where it is.
+    Checks the manifest (strict JSON: no NaN or infinity), every shard
+    (present, sha256, readable, schema, frame counts), frame indices and
+    timestamps (order, frame rate, drops), pixels (range -40..300 degC, more
+    than 1% of an acquisition's pixels stuck on those rails, dead frames), the
+    sensor temperature (-40..85 degC), labels (NaN, speed range, segments that
+    disagree on speed), acquisition ids and environments, and that the folds
+    name only acquisitions that exist. Each problem is listed with where it
+    is. A folder that is not a dataset is an error (exit 1).
 
     \b
     Examples:
@@ -92,9 +96,11 @@ def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
 
     Partial files are trimmed back to the last complete, verified durable unit;
     parts are compacted into shards; the manifest is rebuilt from the shards
-    (each carries its acquisition's header). Like `mcap recover`, the exit
+    (each carries its acquisition's header). Folds that name an acquisition it
+    drops are removed: run `todo split` again. Like `mcap recover`, the exit
     status says what happened: 0 nothing lost, 3 frames were lost (it says how
-    many), 1 it cannot repair.
+    many), 1 it cannot repair (a folder that is not a dataset included; repair
+    then creates nothing there).
 
     \b
     Examples:
@@ -112,6 +118,7 @@ def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
                 "lost_files_of_unknown_size": report.lost_unknown,
                 "acquisitions": report.acquisitions,
                 "frames": report.frames,
+                "has_manifest": report.has_manifest,
                 "actions": report.actions,
             }
         )
@@ -120,13 +127,19 @@ def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
             for line in report.actions:
                 click.echo(line)
         what = f"{report.acquisitions} acquisitions, {report.frames} frames"
+        lost = "nothing lost"
         if report.lost_anything:
             lost = f"{report.lost_frames} frame(s) lost"
             if report.lost_unknown:
                 lost += f", and {report.lost_unknown} unreadable file(s) of unknown size"
+        if not report.has_manifest:
+            click.echo(
+                f"cleaned up {data}: {lost}, and there is no dataset in it yet; "
+                f"run `todo record --data {shlex.quote(str(data))}` or "
+                f"`todo simulate --data {shlex.quote(str(data))}`"
+            )
+        elif report.lost_anything or report.actions:
             click.echo(f"repaired {data} ({what}): {lost}")
-        elif report.actions:
-            click.echo(f"repaired {data} ({what}): nothing lost")
         else:
             click.echo(f"nothing to repair in {data} ({what})")
     ctx.exit(report.exit_code)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import time
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,48 @@ def fold_option(f: Any) -> Any:
         required=True,
         help="Which fold's held-out acquisition.",
     )(f)
+
+
+def _nf_at_least_2(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
+    if value is not None and value < 2:
+        from thermal_odometry_cli.training.fit import NF_MIN_REASON
+
+        raise click.BadParameter(NF_MIN_REASON.removeprefix("--nf "))
+    return value
+
+
+def _range(text: str, lo: int, hi: int, name: str) -> tuple[int, ...]:
+    """A range option (``2-7``, ``3``, ``1,2``) read by the sweep, as a usage error."""
+    from thermal_odometry_cli.training.sweep import SweepError, parse_range
+
+    try:
+        values = parse_range(text, 1 if name == "--nf" else lo, hi, name)
+        if name == "--nf":
+            _nf_at_least_2(click.get_current_context(), click.Option(["--nf"]), min(values))
+        return tuple(values)
+    except SweepError as e:
+        raise click.BadParameter(str(e).removeprefix(f"{name} "), param_hint=f"'{name}'") from None
+
+
+def _duration(seconds: float) -> str:
+    """``42 s``, ``3.5 min``, ``2.1 h``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def _warn_threads(threads: int | None) -> None:
+    import os
+
+    cores = os.cpu_count() or 1
+    if threads is not None and threads > cores:
+        click.echo(
+            f"warning: --threads {threads} is more than the {cores} cores here; the threads "
+            "will share the cores and training will be slower, not faster",
+            err=True,
+        )
 
 
 def runs_option(f: Any) -> Any:
@@ -99,19 +142,31 @@ def split(data: Path, test_env: str, as_json: bool) -> None:
 
 def _folds(data: Path, fold: str) -> list[int]:
     from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.split import fold as get_fold
     from thermal_odometry_cli.dataset.split import read_folds
 
     if fold == "all":
         return [f.fold for f in read_folds(Manifest.read(data))]
     try:
-        return [int(fold)]
+        k = int(fold)
     except ValueError:
-        raise click.UsageError(f"--fold must be a number or 'all', got {fold!r}") from None
+        raise click.BadParameter(
+            f"must be a fold number or 'all', got {fold!r}", param_hint="'--fold'"
+        ) from None
+    if k < 1:
+        raise click.BadParameter(f"folds are numbered from 1, got {k}", param_hint="'--fold'")
+    get_fold(Manifest.read(data), k)  # there is no fold k: say so, and which there are
+    return [k]
 
 
 @click.command()
 @click.option(
-    "--nf", type=click.IntRange(1, 10), default=3, show_default=True, help="Frames per window."
+    "--nf",
+    type=click.IntRange(1, 10),
+    default=3,
+    show_default=True,
+    callback=_nf_at_least_2,
+    help="Frames per window (2..10).",
 )
 @click.option(
     "--nr", type=click.IntRange(1, 4), default=1, show_default=True, help="Resolution factor."
@@ -132,6 +187,7 @@ def _folds(data: Path, fold: str) -> list[int]:
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
 @runs_option
+@json_option
 @quiet_option
 @click.pass_context
 def train(
@@ -150,6 +206,7 @@ def train(
     resume: bool,
     data: Path,
     runs: Path,
+    as_json: bool,
     quiet: bool,
 ) -> None:
     """Train the paper's CNN on Nf frames at resolution Nr, one run per fold.
@@ -159,19 +216,35 @@ def train(
     directory (RUNS/nfN-nrR/fold-K) holds the checkpoint, the config, the
     normalisation, a fingerprint of the data, the per-epoch losses and the
     package version. Needs folds (`todo split`). --augment adds physically
-    valid augmentation, which is not the paper's recipe.
+    valid augmentation, which is not the paper's recipe. Before each run's
+    first epoch a line says how long it will take (timed on a few steps):
+    on 2 laptop cores the paper's recipe on one fold of the simulated paper
+    preset takes about 20 min (docs/benchmarks.md).
 
     \b
     Examples:
       todo train --nf 3 --nr 1
+      todo train --nf 3 --nr 1 --fold 1 --json
       todo train --nf 3 --nr 1 --augment --runs runs-augmented
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
       todo train --fold 1 --device cuda
     """
-    from thermal_odometry_cli.training.fit import TrainConfig
+    from thermal_odometry_cli.progress import note
+    from thermal_odometry_cli.training.fit import Estimate, TrainConfig
     from thermal_odometry_cli.training.fit import train as run_train
 
+    _warn_threads(threads)
+    show = not is_quiet(ctx, quiet)
+
+    def estimate(e: Estimate) -> None:
+        if show:
+            note(
+                f"fold {e.fold}: {e.epochs} epochs of {e.windows} windows, about "
+                f"{_duration(e.seconds)} (timed on a few steps)"
+            )
+
+    done = []
     for k in _folds(data, fold):
         config = TrainConfig(
             data=data,
@@ -189,7 +262,22 @@ def train(
             augment=augment,
             resume=resume,
         )
-        r = run_train(config, show_progress=not is_quiet(ctx, quiet))
+        r = run_train(config, show_progress=show, on_estimate=estimate)
+        done.append(
+            {
+                "fold": k,
+                "run_dir": str(r.run_dir),
+                "skipped": r.skipped,
+                "epochs": r.epochs_done,
+                "windows": r.n_windows,
+                "params": r.params,
+                "loss_first": r.losses[0],
+                "loss_last": r.losses[-1],
+                "seconds": None if r.skipped else round(r.seconds, 3),
+            }
+        )
+        if as_json:
+            continue
         if r.skipped:
             click.echo(f"fold {k}: already trained in {r.run_dir} (same recipe and data)")
         else:
@@ -197,14 +285,35 @@ def train(
                 f"fold {k}: {r.n_windows} windows, {r.params} parameters, "
                 f"loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f} in {r.seconds:.1f} s -> {r.run_dir}"
             )
+    if as_json:
+        echo_json({"nf": nf, "nr": nr, "data": str(data), "runs": done})
+
+
+BASELINE_KEYS = (
+    "model",
+    "n_windows",
+    "mse",
+    "rmse",
+    "mae",
+    "mse_normalized",
+    "rmse_px",
+    "heading_rmse_deg",
+)
 
 
 @click.command(name="eval")
-@fold_option
+@click.option(
+    "--fold",
+    "fold",
+    required=True,
+    help="Which fold's held-out acquisition: a number, or 'all' (every fold's own run, "
+    "a table and the median over folds, like the paper).",
+)
 @click.option(
     "--nf",
     type=click.IntRange(1, 10),
     default=None,
+    callback=_nf_at_least_2,
     help="With --nr: the run trained at Nf, Nr (default 3, 1).",
 )
 @click.option("--nr", type=click.IntRange(1, 4), default=None)
@@ -231,7 +340,7 @@ def train(
 @runs_option
 @json_option
 def evaluate(
-    fold_k: int,
+    fold: str,
     nf: int | None,
     nr: int | None,
     run: Path | None,
@@ -241,55 +350,66 @@ def evaluate(
     runs: Path,
     as_json: bool,
 ) -> None:
-    """Evaluate a trained CNN on fold K's held-out acquisition.
+    """Evaluate a trained CNN on fold K's held-out acquisition (or on every fold).
 
     Reports the metrics contract (MSE, RMSE, MAE in deg/s, normalised MSE,
     RMSE in pixels per frame, the mean predictor's RMSE, errors by speed) and
-    the rotational odometry heading error after 1 s, 10 s and 60 s; writes two
-    plots (predicted vs true speed, error by speed).
+    the rotational odometry heading error after 1 s, 10 s and 60 s, with the
+    phase-correlation baseline on the same windows beside it; writes two plots
+    (predicted vs true speed, error by speed). With --fold all: each fold's
+    own run (RUNS/nfN-nrR/fold-K), a table of the folds and their median.
+    Warns when the run was trained on other data than --data.
 
     \b
     Examples:
       todo eval --fold 4
+      todo eval --fold all --nf 3 --nr 1
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
     """
     from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
+    from thermal_odometry_cli.evaluation.folds import format_folds, summarize_folds
     from thermal_odometry_cli.evaluation.report import format_result
     from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
 
     chosen = [o for o in (run, checkpoint) if o is not None]
     if len(chosen) > 1 or (chosen and (nf is not None or nr is not None)):
         raise click.UsageError("give one of --nf/--nr, --run or --checkpoint")
-    if checkpoint is None:
-        directory = run or run_dir(runs, nf or 3, nr or 1, fold_k)
-        checkpoint = directory / CHECKPOINT_FILE
-    plots = plots or checkpoint.parent
-    result, base = evaluate_with_baseline(data, fold_k, checkpoint, plots)
-    result["baseline"] = {
-        k: base[k]
-        for k in (
-            "model",
-            "n_windows",
-            "mse",
-            "rmse",
-            "mae",
-            "mse_normalized",
-            "rmse_px",
-            "heading_rmse_deg",
+    if fold == "all" and chosen:
+        raise click.UsageError(
+            "--fold all evaluates each fold's own run: give --nf/--nr (and --runs), "
+            "not --run or --checkpoint, which hold one fold's model"
         )
-    }
+    results = []
+    for k in _folds(data, fold):
+        path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k)) / CHECKPOINT_FILE
+        where = plots or path.parent
+        result, base = evaluate_with_baseline(data, k, path, where)
+        result["baseline"] = {key: base[key] for key in BASELINE_KEYS}
+        results.append(result)
+        if fold != "all" and not as_json:
+            click.echo(format_result(result))
+            h = ", ".join(f"{k} {v:.1f} deg" for k, v in base["heading_rmse_deg"].items())
+            click.echo(
+                f"  beside it, the phase-correlation baseline on the same windows: RMSE "
+                f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}; "
+                f"heading error after {h}"
+            )
+            click.echo(f"  plots: {where}/eval-fold-{k}-*.png")
+    if fold != "all":
+        if as_json:
+            echo_json(results[0])
+        return
+    summary = summarize_folds(results)
     if as_json:
-        echo_json(result)
-    else:
-        click.echo(format_result(result))
-        h = ", ".join(f"{k} {v:.1f} deg" for k, v in base["heading_rmse_deg"].items())
-        click.echo(
-            f"  beside it, the phase-correlation baseline on the same windows: RMSE "
-            f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}; "
-            f"heading error after {h}"
-        )
-        click.echo(f"  plots: {plots}/eval-fold-{fold_k}-*.png")
+        echo_json({"nf": results[0]["nf"], "nr": results[0]["nr"], **summary})
+        return
+    r0 = results[0]
+    click.echo(
+        f"{len(results)} folds, {r0['model']} Nf={r0['nf']} Nr={r0['nr']} beside the "
+        "phase-correlation baseline (deg/s; heading error in deg):"
+    )
+    click.echo(format_folds(summary))
 
 
 @click.command()
@@ -378,7 +498,9 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
         click.echo(f"1/5 using the dataset already in {data}")
     report = validate_dataset(data)
     if not report.ok():
-        raise click.ClickException(f"{data} does not validate; run `todo validate --data {data}`")
+        raise click.ClickException(
+            f"{data} does not validate; run `todo validate --data {shlex.quote(str(data))}`"
+        )
     click.echo(f"2/5 validated: {report.acquisitions} acquisitions, {report.frames} frames")
     folds = write_folds(data, "garden")
     click.echo(f"3/5 split: {len(folds)} garden folds; fold 1 tests on {folds[0].test[0]}")
@@ -431,6 +553,7 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
 )
 @data_option
 @runs_option
+@json_option
 @quiet_option
 @click.pass_context
 def sweep(
@@ -448,6 +571,7 @@ def sweep(
     address: str | None,
     data: Path,
     runs: Path,
+    as_json: bool,
     quiet: bool,
 ) -> None:
     """The paper's ablations: Nf at Nr=1 and Nr at Nf=3, every fold; table and box plots.
@@ -472,7 +596,6 @@ def sweep(
         RunDone,
         SweepConfig,
         collect_results,
-        parse_range,
         run_sweep,
         write_results,
     )
@@ -480,9 +603,9 @@ def sweep(
     config = SweepConfig(
         data=data,
         runs=runs,
-        nf=tuple(parse_range(nf, 1, 10, "--nf")),
-        nr=tuple(parse_range(nr, 1, 4, "--nr")),
-        folds=None if folds == "all" else tuple(parse_range(folds, 1, 99, "--folds")),
+        nf=_range(nf, 2, 10, "--nf"),
+        nr=_range(nr, 1, 4, "--nr"),
+        folds=None if folds == "all" else _range(folds, 1, 99, "--folds"),
         epochs=epochs,
         seed=seed,
         jobs=jobs,
@@ -505,10 +628,26 @@ def sweep(
             left = f"; about {left} left"
         note(f"[{r.done}/{r.total}] nf{r.nf}-nr{r.nr} fold {r.fold}: {what}{left}")
 
-    grid = run_sweep(config, show_progress=show, on_run=report)
+    def estimate(seconds: float, left: int) -> None:
+        if show:
+            note(
+                f"the first run to train: about {_duration(seconds)} (timed on a few steps); "
+                f"{left} runs left, so roughly {_duration(seconds * left)} in all "
+                "(Nf and Nr change each run's cost; finished runs are skipped)"
+            )
+
+    grid = run_sweep(config, show_progress=show, on_run=report, on_estimate=estimate)
     rows = collect_results(data, runs, grid)
     written = write_results(rows, runs / "sweep")
-    click.echo(
-        f"{len(grid)} runs in {time.perf_counter() - t0:.0f} s; "
-        f"wrote {', '.join(map(str, written))}"
-    )
+    seconds = time.perf_counter() - t0
+    if as_json:
+        echo_json(
+            {
+                "runs": len(grid),
+                "seconds": round(seconds, 1),
+                "written": [str(p) for p in written],
+                "results": rows,
+            }
+        )
+        return
+    click.echo(f"{len(grid)} runs in {seconds:.0f} s; wrote {', '.join(map(str, written))}")

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import math
+import shlex
 import signal
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from thermal_odometry_cli.cli.common import (
+    EXIT_INTERRUPTED,
+    FiniteFloat,
+    FrameCount,
     TodoGroup,
     data_option,
     echo_json,
@@ -18,6 +25,9 @@ from thermal_odometry_cli.cli.common import (
     quiet_option,
 )
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
+
+if TYPE_CHECKING:
+    from thermal_odometry_cli.dataset.capture import CaptureWriter
 
 
 @click.group(cls=TodoGroup)
@@ -63,51 +73,89 @@ def ports(extra: tuple[str, ...], no_probe: bool, as_json: bool) -> None:
 @rig.command()
 @click.option("--camera", "camera_port", required=True, help="The camera's port.")
 @click.option("--baud", type=int, default=None, help="Baud rate (default: detect).")
-@click.option("--frames", type=click.IntRange(min=1), default=40, show_default=True)
+@click.option("--frames", type=FrameCount(), default=40, show_default=True, help="How many.")
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Save them (.parquet).",
+    help="Save them (.parquet; never overwrites; kept on a camera error or Ctrl-C).",
 )
 @json_option
+@click.pass_context
 def capture(
-    camera_port: str, baud: int | None, frames: int, out: Path | None, as_json: bool
+    ctx: click.Context,
+    camera_port: str,
+    baud: int | None,
+    frames: int,
+    out: Path | None,
+    as_json: bool,
 ) -> None:
     """Read frames from the camera alone: fps, checksum errors, resyncs.
 
     With --out the frames are saved as one Parquet file in the dataset's row
-    format (no labels: speed 0, no segment).
+    format (no labels: speed 0, no segment). They are written to disk as they
+    arrive (in FILE.partial/ until the end), so a camera that stops answering
+    (exit 1) or Ctrl-C (exit 130) keeps every frame received, and a kill loses
+    at most the last second. An existing FILE is never overwritten.
 
     \b
     Examples:
       todo rig capture --camera /dev/ttyUSB0 --frames 80
       todo rig capture --camera /dev/ttyUSB0 --out still.parquet --json
     """
-    import numpy as np
+    from thermal_odometry_cli.dataset.capture import CaptureWriter
+    from thermal_odometry_cli.rig.camera import CameraError, GYCamera
 
-    from thermal_odometry_cli.rig.camera import GYCamera
-
-    with GYCamera(camera_port, baud) as cam:
-        t = time.monotonic()
-        got = cam.frames(frames)
-        dt = time.monotonic() - t
-        st = cam.parser.stats
-        result = {
-            "port": camera_port,
-            "baud": cam.baud,
-            "frames": len(got),
-            "fps": round((len(got) - 1) / dt, 2) if len(got) > 1 and dt > 0 else None,
-            "bad_checksums": st.bad_checksums,
-            "resyncs": st.resyncs,
-            "skipped_bytes": st.skipped_bytes,
-            "mean_c": round(float(np.mean([f.pixels for f in got])) / 100, 2),
-        }
+    # Before the camera is opened: a file that is there already is refused at once.
+    writer = CaptureWriter.create(out) if out is not None else None
+    count, mean_sum = 0, 0.0
+    try:
+        with contextlib.ExitStack() as stack:
+            if writer is not None:
+                stack.enter_context(writer)
+            cam = stack.enter_context(GYCamera(camera_port, baud))
+            t = last = time.monotonic()
+            while count < frames:
+                got = cam.read(0.25)[: frames - count]
+                if writer is not None:
+                    writer.append(got)  # also makes what is held durable on time while idle
+                if got:
+                    count += len(got)
+                    mean_sum += sum(float(f.pixels.mean()) for f in got)
+                    last = time.monotonic()
+                elif time.monotonic() - last > CAPTURE_TIMEOUT_S:
+                    st = cam.parser.stats
+                    seen = f"{st.skipped_bytes} bytes skipped, {st.bad_checksums} bad checksums"
+                    raise CameraError(
+                        f"{camera_port} stopped sending: no valid frame for "
+                        f"{CAPTURE_TIMEOUT_S:g} s after {_frames(count)} ({seen})"
+                        if count
+                        else f"no valid frame from {camera_port} in {CAPTURE_TIMEOUT_S:g} s at "
+                        f"{cam.baud} baud ({seen}): is it the camera's port?"
+                    )
+            dt = time.monotonic() - t
+    except KeyboardInterrupt:
+        if writer is None:
+            click.echo(f"Interrupted after {_frames(count)}.", err=True)
+        else:
+            click.echo(f"Interrupted: {_saved(writer)}", err=True)
+        ctx.exit(EXIT_INTERRUPTED)
+    except CameraError as e:
+        if writer is None:
+            raise
+        raise click.ClickException(f"{e}; {_saved(writer)}") from None
+    st = cam.parser.stats
+    result = {
+        "port": camera_port,
+        "baud": cam.baud,
+        "frames": count,
+        "fps": round((count - 1) / dt, 2) if count > 1 and dt > 0 else None,
+        "bad_checksums": st.bad_checksums,
+        "resyncs": st.resyncs,
+        "skipped_bytes": st.skipped_bytes,
+        "mean_c": round(mean_sum / count / 100, 2),
+    }
     if out is not None:
-        try:
-            _save_capture(out, got)
-        except OSError as e:
-            raise click.ClickException(f"cannot write {out}: {e.strerror or e}") from None
         result["out"] = str(out)
     if as_json:
         echo_json(result)
@@ -119,24 +167,19 @@ def capture(
         )
 
 
-def _save_capture(out: Path, frames: list) -> None:  # type: ignore[type-arg]
-    import numpy as np
-    import pyarrow.parquet as pq
+CAPTURE_TIMEOUT_S = 3.0  # a camera silent this long has stopped answering
 
-    from thermal_odometry_cli.dataset.schema import FrameBatch
-    from thermal_odometry_cli.dataset.shards import WRITE_OPTIONS, batch_to_table
 
-    n = len(frames)
-    batch = FrameBatch(
-        pixels=np.stack([f.pixels for f in frames]),
-        timestamp_ns=np.array([f.host_ns for f in frames]),
-        sensor_temp=np.array([f.ta for f in frames]),
-        speed_dps=np.zeros(n),
-        angle_deg=np.zeros(n),
-        segment_id=np.full(n, -1),
-        frame_index=np.arange(n),
-    )
-    pq.write_table(batch_to_table(batch, "capture-01", "capture"), out, **WRITE_OPTIONS)
+def _saved(writer: CaptureWriter) -> str:
+    """What an interrupted capture kept, once it is closed: ``N frames saved to FILE``."""
+    r = writer.close()
+    if r.path is None:
+        return f"no frame received, nothing written to {writer.out}"
+    return f"{_frames(r.frames)} saved to {r.path}"
+
+
+def _frames(n: int) -> str:
+    return f"{n} frame" if n == 1 else f"{n} frames"
 
 
 @rig.command()
@@ -216,7 +259,7 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
 )
 @click.option(
     "--speedup",
-    type=click.FloatRange(min=0.01),
+    type=FiniteFloat(min=0.01),
     default=1.0,
     show_default=True,
     help="Virtual seconds per real second.",
@@ -231,7 +274,7 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
 @click.option(
     "--for",
     "duration",
-    type=float,
+    type=FiniteFloat(min=0),
     default=None,
     help="Stop after this many real seconds (default: until Ctrl-C).",
 )
@@ -303,12 +346,39 @@ def firmware(out: Path) -> None:
     click.echo(f"wrote {target}")
 
 
+OTHER_ENVIRONMENT = "other:"  # --env other:NAME: an environment not among the paper's four
+
+
+def _environment(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """Check ``--env``: one of the paper's four, or ``other:NAME`` for a new one."""
+    from thermal_odometry_cli.dataset.environments import ENVIRONMENT_NAME_RE
+
+    if value is None or value in ENVIRONMENTS:
+        return value
+    if value.startswith(OTHER_ENVIRONMENT):
+        name = value[len(OTHER_ENVIRONMENT) :]
+        if not ENVIRONMENT_NAME_RE.match(name):
+            raise click.BadParameter(
+                f"{value!r}: the NAME of other:NAME must start with a lowercase letter and hold "
+                "only lowercase letters, digits and _ (e.g. other:attic)"
+            )
+        return value
+    raise click.BadParameter(
+        f"{value!r} is not one of {', '.join(ENVIRONMENTS)}; name a new environment as "
+        "other:NAME (e.g. other:attic)"
+    )
+
+
 @click.command()
 @click.option(
     "--env",
     "environment",
     required=True,
-    help="Where the rig stands: lab, dining, kitchen, garden.",
+    metavar="[" + "|".join(ENVIRONMENTS) + "|other:NAME]",
+    callback=_environment,
+    help="Where the rig stands: one of the paper's four environments, or other:NAME for "
+    "another one (NAME is added to the dataset's environments; its acquisitions are "
+    "NAME-01, NAME-02, ...).",
 )
 @click.option(
     "--camera", "camera_port", default=None, help="The camera's port (default: the one found)."
@@ -321,16 +391,17 @@ def firmware(out: Path) -> None:
 )
 @click.option(
     "--dwell",
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0),
     default=30.0,
     show_default=True,
     help="Seconds at each speed (at least one pass each way).",
 )
 @click.option(
     "--frames",
-    type=click.IntRange(min=1),
+    type=FrameCount(),
     default=None,
-    help="Record exactly this many frames instead.",
+    help="Record exactly this many frames instead (at 8 fps; enough to sweep every speed "
+    "both ways).",
 )
 @lens_option
 @click.option(
@@ -371,20 +442,44 @@ def record(
       todo record --env garden --camera /dev/ttyUSB0 --servo /dev/ttyACM0
       todo record --env lab --camera CAM --servo SERVO --speeds 20:100:20 --dwell 20
       todo record --env garden --camera CAM --servo SERVO --resume
+      todo record --env other:attic --camera CAM --servo SERVO
     """
+    from thermal_odometry_cli.dataset.schema import LENSES_DEG, SensorConfig
     from thermal_odometry_cli.rig.ports import find_rig
     from thermal_odometry_cli.rig.record import RecordConfig
     from thermal_odometry_cli.rig.record import record as run_record
-    from thermal_odometry_cli.rig.sweep import parse_speeds
+    from thermal_odometry_cli.rig.sweep import SweepPlan, parse_speeds
+
+    new_environment = environment.startswith(OTHER_ENVIRONMENT)
+    environment = environment.removeprefix(OTHER_ENVIRONMENT)
+    speeds_dps = parse_speeds(speeds)
+    # The recorder records at the board's "8 Hz": 8 full frames/s, the dataset's default.
+    sensor = SensorConfig(fov_deg=LENSES_DEG[lens])
+    if frames is not None and not resume:
+        need_s = SweepPlan(
+            speeds_dps, 0.0, RecordConfig.limits_deg, RecordConfig.accel_dps2
+        ).duration_s  # the shortest plan: two passes per speed (see SweepPlan.for_duration)
+        need = math.ceil(need_s * sensor.fps)
+        if frames < need:
+            raise click.BadParameter(
+                f"{frames} frames ({frames / sensor.fps:.1f} s at {sensor.fps:g} fps) are too "
+                f"few to sweep {len(speeds_dps)} speeds both ways; it needs at least {need} "
+                "frames (or fewer --speeds)",
+                param_hint="'--frames'",
+            )
 
     camera_port, servo_port = find_rig(camera_port, servo_port)
 
+    if new_environment and not resume and environment not in ENVIRONMENTS:
+        from thermal_odometry_cli.dataset.environments import add_environment
+
+        add_environment(data, environment, sensor=sensor)
     config = RecordConfig(
         data=data,
         environment=environment,
         camera=camera_port,
         servo=servo_port,
-        speeds_dps=parse_speeds(speeds),
+        speeds_dps=speeds_dps,
         dwell_s=dwell,
         frames=frames,
         lens=lens,
@@ -396,5 +491,5 @@ def record(
         f"recorded {r.acquisition_id}: {r.frames} frames in {r.seconds:.1f} s, "
         f"{r.dropped} dropped, {r.bad_checksums} bad checksums, {r.resyncs} resyncs, "
         f"{r.reconnects} reconnects; "
-        f"next: todo validate --data {data}"
+        f"next: todo validate --data {shlex.quote(str(data))}"
     )

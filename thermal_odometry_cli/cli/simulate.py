@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import shlex
 import time
 from pathlib import Path
 
 import click
 
-from thermal_odometry_cli.cli.common import data_option, is_quiet, lens_option, quiet_option
+from thermal_odometry_cli.cli.common import (
+    EXIT_INTERRUPTED,
+    FiniteFloat,
+    data_option,
+    echo_json,
+    is_quiet,
+    json_option,
+    lens_option,
+    quiet_option,
+)
 
 PRESET_NAMES = ("paper", "demo", "tiny")
 
@@ -33,11 +43,17 @@ PRESET_NAMES = ("paper", "demo", "tiny")
 @lens_option
 @click.option(
     "--noise-scale",
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0),
     default=1.0,
     show_default=True,
     help="Multiply the datasheet's temporal noise (0: noise off).",
 )
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Finish an interrupted simulation in --data (same options; refused if they differ).",
+)
+@json_option
 @quiet_option
 @click.pass_context
 def simulate(
@@ -48,6 +64,8 @@ def simulate(
     speeds: str,
     lens: str,
     noise_scale: float,
+    resume: bool,
+    as_json: bool,
     quiet: bool,
 ) -> None:
     """Generate a whole dataset from the simulated rig.
@@ -60,13 +78,22 @@ def simulate(
     Simulated data is not a measurement of a real camera: the manifest says
     `simulated: true` and records every parameter.
 
+    Ctrl-C closes the acquisition being written (exit 130; the dataset
+    validates); the same command with --resume finishes it, with the same
+    files an uninterrupted run writes.
+
     \b
     Examples:
       todo simulate --preset tiny --data ./tiny
       todo simulate --preset paper --seed 1 --data ./paper-sim
+      todo simulate --preset paper --seed 1 --data ./paper-sim --resume
     """
     from thermal_odometry_cli.rig.sweep import parse_speeds
-    from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
+    from thermal_odometry_cli.sim.presets import (
+        SimulateConfig,
+        SimulationInterrupted,
+        simulate_dataset,
+    )
     from thermal_odometry_cli.sim.sensor import SensorParams
 
     config = SimulateConfig(
@@ -75,18 +102,40 @@ def simulate(
         seed=seed,
         speeds_dps=parse_speeds(speeds),
         sensor=SensorParams(lens=lens, noise_scale=noise_scale),
+        resume=resume,
     )
     t = time.perf_counter()
-    manifest = simulate_dataset(config, show_progress=not is_quiet(ctx, quiet))
+    try:
+        manifest = simulate_dataset(config, show_progress=not is_quiet(ctx, quiet))
+    except SimulationInterrupted as e:
+        click.echo(
+            f"Interrupted: {e.done} of {e.total} acquisitions written to {e.data}; "
+            "run the same command with --resume to finish",
+            err=True,
+        )
+        ctx.exit(EXIT_INTERRUPTED)
     dt = time.perf_counter() - t
     minutes = manifest.total_frames / manifest.sensor.fps / 60
+    if as_json:
+        echo_json(
+            {
+                "data": str(data),
+                "preset": preset,
+                "seed": seed,
+                "acquisitions": len(manifest.acquisitions),
+                "frames": manifest.total_frames,
+                "minutes": round(minutes, 2),
+                "seconds": round(dt, 2),
+            }
+        )
+        return
     click.echo(
-        f"simulated {len(manifest.acquisitions)} acquisitions, {manifest.total_frames} frames "
-        f"({minutes:.1f} min at {manifest.sensor.fps:g} fps) into {data} in {dt:.1f} s "
-        f"(preset {preset}, seed {seed})"
+        f"{'finished' if resume else 'simulated'} {len(manifest.acquisitions)} acquisitions, "
+        f"{manifest.total_frames} frames ({minutes:.1f} min at {manifest.sensor.fps:g} fps) "
+        f"into {data} in {dt:.1f} s (preset {preset}, seed {seed})"
     )
     if not is_quiet(ctx, quiet):
-        click.echo(f"next: todo info --data {data}")
+        click.echo(f"next: todo info --data {shlex.quote(str(data))}")
 
 
 @click.command()

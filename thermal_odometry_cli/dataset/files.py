@@ -95,7 +95,12 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
 
 @contextlib.contextmanager
 def manifest_lock(root: Path) -> Iterator[None]:
-    """Hold the dataset's manifest lock (so two writers never lose each other's update)."""
+    """Hold the dataset's manifest lock (so two writers never lose each other's update).
+
+    It creates ``root`` and the lock file when they are missing, as a writer
+    starting a new dataset needs; anything that only changes an existing
+    dataset checks first that there is one (see :func:`update_manifest`).
+    """
     root.mkdir(parents=True, exist_ok=True)
     with open(root / MANIFEST_LOCK_FILE, "a+b") as f:
         if fcntl is not None:
@@ -117,7 +122,14 @@ def update_manifest(root: Path, change: Callable[[Manifest], Manifest]) -> Manif
 
     Returns:
         The manifest as written.
+
+    Raises:
+        ManifestError: there is no manifest (then nothing is created: not the
+            directory, not the lock), it is invalid, or the new one holds a
+            NaN or infinity.
     """
+    if not (root / MANIFEST_FILE).is_file():
+        Manifest.read(root)  # raises, saying why (no directory, not a dataset, ...)
     with manifest_lock(root):
         new = change(Manifest.read(root))
         write_manifest(root, new)

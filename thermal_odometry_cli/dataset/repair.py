@@ -11,7 +11,13 @@ what could not be kept:
 - a file that does not verify is moved aside to ``NAME.corrupt``;
 - parts already compacted into a shard are removed; the others are compacted;
 - the manifest is rebuilt from the shards (each shard carries its
-  acquisition's and the dataset's header), keeping what the old manifest knew.
+  acquisition's and the dataset's header), keeping what the old manifest knew;
+- folds that name an acquisition the dataset no longer holds are removed
+  (they cannot be renumbered without changing what each fold means), and the
+  report says to run ``todo split``.
+
+A folder with no manifest, no temporary manifest and no ``acquisitions/`` is
+not a dataset: repair refuses it (exit 1) and creates nothing there.
 
 Exit statuses, as the CLI maps them: 0 nothing lost, 3 frames lost, 1 cannot repair.
 """
@@ -40,6 +46,7 @@ from thermal_odometry_cli.dataset.schema import (
     ACQUISITIONS_DIR,
     CORRUPT_SUFFIX,
     MANIFEST_FILE,
+    MANIFEST_LOCK_FILE,
     PART_RE,
     SHARD_RE,
     TEMP_RE,
@@ -48,8 +55,10 @@ from thermal_odometry_cli.dataset.schema import (
     SensorConfig,
     ShardRecord,
     acquisition_dir,
+    has_dataset_files,
 )
-from thermal_odometry_cli.errors import ManifestError, RepairError, ShardError
+from thermal_odometry_cli.dataset.writer import LOCK_FILE as WRITER_LOCK_FILE
+from thermal_odometry_cli.errors import DatasetError, ManifestError, RepairError, ShardError
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +73,9 @@ class RepairReport:
         lost_unknown: Files of unknown frame count could not be kept.
         acquisitions: Acquisitions in the repaired manifest.
         frames: Frames in the repaired manifest.
+        has_manifest: False when there was nothing to make a dataset from (no
+            frame was ever written: a crash before the first manifest), so
+            that after cleaning up there is still no manifest.
     """
 
     actions: list[str] = field(default_factory=list)
@@ -71,6 +83,7 @@ class RepairReport:
     lost_unknown: int = 0
     acquisitions: int = 0
     frames: int = 0
+    has_manifest: bool = True
 
     @property
     def lost_anything(self) -> bool:
@@ -96,9 +109,9 @@ def repair_dataset(root: Path) -> RepairReport:
     """Repair every acquisition of the dataset at ``root`` and rebuild its manifest.
 
     Raises:
-        RepairError: when it cannot repair (no such directory, no manifest and
-            no readable shard to rebuild it from, conflicting files, a writer
-            still running).
+        RepairError: when it cannot repair (no such directory, a folder that is
+            not a dataset, no manifest and no readable shard to rebuild it
+            from, conflicting files, a writer still running).
     """
     return _repair(Path(root), only=None, locked=frozenset(), keep_empty=False)
 
@@ -122,6 +135,12 @@ def _repair(
 ) -> RepairReport:
     if not root.is_dir():
         raise RepairError(f"cannot repair {root}: no such directory")
+    if not has_dataset_files(root):  # checked before the lock, which would create a file
+        raise RepairError(
+            f"cannot repair {root}: it is not a dataset (no {MANIFEST_FILE}, no "
+            f"{ACQUISITIONS_DIR}/), so repair changed nothing; pass --data DIR, or create "
+            "one with `todo simulate` or `todo record`"
+        )
     report = RepairReport()
     # The whole repair holds the manifest lock, so no writer creates or closes an
     # acquisition (or has a manifest write in flight) meanwhile.
@@ -160,9 +179,12 @@ def _repair(
                     if rec is None
                     else current.with_acquisition(rec)
                 )
+            current, folds_note = _without_stale_folds(current)
             if before is None or current.to_dict() != before.to_dict():
-                if not report.actions:
+                if not report.actions and folds_note is None:
                     report.actions.append(_describe_change(before, current))
+                if folds_note is not None:
+                    report.actions.append(folds_note)
                 write_manifest(root, current)
             remove_durably(superseded)
         # After the writer locks are released (their files removed): drop emptied directories.
@@ -213,23 +235,60 @@ def _read_or_recover_manifest(
 
 
 def _nothing_recorded(root: Path, report: RepairReport) -> RepairReport:
-    """No manifest and no frame anywhere: a crash before the first manifest was written."""
-    leftovers = [p for p in (root / ACQUISITIONS_DIR).glob("*/*") if p.is_file()]
-    if any(not (p.name == ".writer.lock" or TEMP_RE.match(p.name)) for p in leftovers):
+    """No manifest and no frame anywhere: a crash before the first manifest was written.
+
+    Only todo's own leftovers (writer locks, temporary files, the directories
+    they emptied) are removed; every other file is kept, and the report says so.
+    """
+    acq_root = root / ACQUISITIONS_DIR
+    leftovers = [p for p in sorted(acq_root.glob("*/*")) if p.is_file()]
+    if any(not (p.name == WRITER_LOCK_FILE or TEMP_RE.match(p.name)) for p in leftovers):
         raise RepairError(
             f"cannot repair {root}: there is no readable manifest and no readable shard to "
             "rebuild it from"
         )
+    removed = []
     for p in leftovers:
         p.unlink()
-    for d in [*sorted((root / ACQUISITIONS_DIR).glob("*")), root / ACQUISITIONS_DIR]:
+        removed.append(p.relative_to(root).as_posix())
+    for d in [*sorted(acq_root.glob("*")), acq_root]:
         if d.is_dir() and not any(d.iterdir()):
             d.rmdir()
+            removed.append(d.relative_to(root).as_posix() + "/")
+    kept = [p for p in root.iterdir() if p.name != MANIFEST_LOCK_FILE]
+    what = f"removed todo's leftovers ({', '.join(removed)})" if removed else "removed nothing"
+    if kept:
+        what += f" and kept the {len(kept)} other file(s) and folder(s) in it"
     report.actions.append(
-        f"no frame was ever written to {root} (a crash before its first manifest): "
-        "removed what was left; record or simulate again"
+        f"no frame was ever written to {root} (a crash before its first manifest), so it "
+        f"is not a dataset yet: {what}; record or simulate into it again"
     )
+    report.has_manifest = False
     return report
+
+
+def _without_stale_folds(manifest: Manifest) -> tuple[Manifest, str | None]:
+    """Remove the folds if they name an acquisition the manifest no longer lists.
+
+    Renumbering the folds would change what fold k means (runs trained for it
+    would then be evaluated on another acquisition), so they are removed and
+    the user is told to run ``todo split``. Folds that cannot be read are left
+    for ``todo validate`` to report.
+    """
+    from thermal_odometry_cli.dataset.split import unknown_acquisitions
+
+    try:
+        unknown = unknown_acquisitions(manifest)
+    except DatasetError:
+        return manifest, None
+    if not unknown:
+        return manifest, None
+    gone = sorted({i for ids in unknown.values() for i in ids})
+    return replace(manifest, folds=None), (
+        f"removed the folds from {MANIFEST_FILE}: they name {', '.join(gone)}, which the "
+        "dataset no longer holds; run `todo split` to write new ones (runs trained on the "
+        "old folds saw other data)"
+    )
 
 
 def _describe_change(before: Manifest | None, after: Manifest) -> str:
@@ -249,7 +308,6 @@ def _describe_change(before: Manifest | None, after: Manifest) -> str:
 @contextlib.contextmanager
 def _writer_lock(adir: Path) -> Iterator[None]:
     from thermal_odometry_cli.dataset.writer import AcquisitionWriter, release_lock
-    from thermal_odometry_cli.errors import DatasetError
 
     try:
         f = AcquisitionWriter._lock(adir)

@@ -93,6 +93,22 @@ NO_SEGMENT = -1
 """Segment id of frames taken during acceleration or reversal."""
 
 
+def has_dataset_files(root: Path) -> bool:
+    """Whether ``root`` holds anything a todo dataset writes besides its lock.
+
+    That is a manifest, a temporary manifest, or an acquisitions directory. A
+    folder without any of them is not a dataset (a lone ``.manifest.lock`` is
+    not enough: taking the lock is the first thing a writer does), and no
+    command but ``simulate`` and ``record`` may write into it.
+    """
+    root = Path(root)
+    return (
+        (root / MANIFEST_FILE).exists()
+        or (root / ACQUISITIONS_DIR).is_dir()
+        or any(root.glob(TEMP_FILE.format(name=MANIFEST_FILE, frames="*")))
+    )
+
+
 def acquisition_dir(root: Path, acquisition_id: str) -> Path:
     """The directory holding one acquisition's shards."""
     return root / ACQUISITION_DIR.format(acquisition_id=acquisition_id)
@@ -101,6 +117,57 @@ def acquisition_dir(root: Path, acquisition_id: str) -> Path:
 def temp_name(name: str, frames: int) -> str:
     """The temporary name a file is written under before it is renamed to ``name``."""
     return TEMP_FILE.format(name=name, frames=frames)
+
+
+# --- strict JSON -----------------------------------------------------------
+
+
+def _non_finite(value: Any, where: str) -> tuple[str, float] | None:
+    """The path and value of the first NaN or infinite number in ``value``, if any."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (where, value)
+    items: Any = ()
+    if isinstance(value, Mapping):
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in value.items())
+    elif isinstance(value, list | tuple):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(value))
+    for path, v in items:
+        found = _non_finite(v, path)
+        if found is not None:
+            return found
+    return None
+
+
+def require_finite(value: Any, what: str) -> None:
+    """Refuse a NaN or infinite number anywhere in ``value``: JSON has none.
+
+    Args:
+        value: A JSON-like object (dicts, lists, numbers, strings).
+        what: What it is, for the message (``manifest``, ``metadata``).
+
+    Raises:
+        ManifestError: naming the field, e.g. ``simulator.sensor.noise_scale``.
+    """
+    try:
+        found = _non_finite(value, "")
+    except RecursionError:
+        raise ManifestError(f"{what}: nested too deeply") from None
+    if found is not None:
+        path, v = found
+        raise ManifestError(
+            f"{what}: {path or 'the value'} is {v!r}, and JSON has no NaN or infinity "
+            "(give it a finite number)"
+        )
+
+
+def strict_json_dumps(value: Any, what: str, **kw: Any) -> str:
+    """``json.dumps`` that writes strict JSON (``allow_nan=False``).
+
+    Raises:
+        ManifestError: ``value`` holds a NaN or infinity (naming the field).
+    """
+    require_finite(value, what)
+    return json.dumps(value, allow_nan=False, **kw)
 
 
 # --- typed manifest --------------------------------------------------------
@@ -507,10 +574,23 @@ class Manifest:
         }
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, sort_keys=False) + "\n"
+        """The manifest as strict JSON (no NaN or infinity, which JSON does not have).
+
+        Raises:
+            ManifestError: a value is NaN or infinite (the message names it).
+        """
+        return strict_json_dumps(self.to_dict(), "manifest", indent=2, sort_keys=False) + "\n"
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Manifest:
+        """Check and build a manifest from parsed JSON.
+
+        Raises:
+            ManifestError: a value is missing, of the wrong type, out of range,
+                or NaN or infinite (Python's ``json`` reads ``NaN`` and
+                ``Infinity``, which strict JSON does not allow).
+        """
+        require_finite(data, "manifest")
         kw = _known(cls, data, "manifest")
         kw.pop("extra", None)
         kw["extra"] = {k: v for k, v in data.items() if k not in _MANIFEST_KEYS}
@@ -542,6 +622,11 @@ class Manifest:
                 raise ManifestError(
                     f"no dataset at {root}: the directory does not exist "
                     "(pass --data DIR, or create one with `todo simulate` or `todo record`)"
+                ) from None
+            if not has_dataset_files(root):
+                raise ManifestError(
+                    f"{root} is not a dataset (no {MANIFEST_FILE}): pass --data DIR, "
+                    "or create one with `todo simulate` or `todo record`"
                 ) from None
             raise ManifestError(
                 f"{path} is missing; if shards are there, `todo repair --data {root}` "

@@ -27,6 +27,7 @@ from thermal_odometry_cli.dataset.schema import (
     UNITS,
     FrameBatch,
     ShardRecord,
+    strict_json_dumps,
 )
 from thermal_odometry_cli.errors import ShardError
 
@@ -148,8 +149,8 @@ def write_shard(
     meta = {
         META_KIND: kind.encode(),
         META_VERSION: str(FORMAT_VERSION).encode(),
-        META_ACQUISITION: json.dumps(acquisition, sort_keys=True).encode(),
-        META_DATASET: json.dumps(dataset, sort_keys=True).encode(),
+        META_ACQUISITION: strict_json_dumps(acquisition, "acquisition", sort_keys=True).encode(),
+        META_DATASET: strict_json_dumps(dataset, "dataset", sort_keys=True).encode(),
         META_RANGE: json.dumps([table.num_rows, first, last]).encode(),
     }
     table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})

@@ -54,7 +54,12 @@ def make_folds(manifest: Manifest, test_environment: str = "garden") -> list[Fol
 
 
 def write_folds(root: Path, test_environment: str = "garden") -> list[Fold]:
-    """Compute the folds and write them into the manifest."""
+    """Compute the folds and write them into the manifest.
+
+    Raises:
+        ManifestError: ``root`` is not a dataset (nothing is written there).
+        DatasetError: the folds cannot be made (see :func:`make_folds`).
+    """
     folds: list[Fold] = []
 
     def change(m: Manifest) -> Manifest:
@@ -85,6 +90,32 @@ def read_folds(manifest: Manifest) -> list[Fold]:
         raise DatasetError(
             f"the manifest's folds cannot be read ({e}); run `todo split` again"
         ) from None
+
+
+def unknown_acquisitions(manifest: Manifest) -> dict[int, list[str]]:
+    """The acquisitions each fold names that the manifest does not list.
+
+    A fold that names a missing acquisition cannot be used: training would
+    skip data it was meant to see, and evaluating a held-out acquisition that
+    is gone fails. ``todo validate`` reports such folds, and ``todo repair``
+    removes the folds when it drops an acquisition they name.
+
+    Returns:
+        Fold number -> its unknown acquisition ids (held-out first), for the
+        folds that have any; empty when every name is known or there are no folds.
+
+    Raises:
+        DatasetError: the folds cannot be read.
+    """
+    if not manifest.folds or not manifest.folds.get("folds"):
+        return {}
+    known = {a.id for a in manifest.acquisitions}
+    unknown: dict[int, list[str]] = {}
+    for f in read_folds(manifest):
+        missing = [i for i in (*f.test, *f.train) if i not in known]
+        if missing:
+            unknown[f.fold] = missing
+    return unknown
 
 
 def fold(manifest: Manifest, k: int) -> Fold:

@@ -3,7 +3,8 @@
 Each check yields a :class:`Problem` (``error`` or ``warning``) instead of
 raising, so one run reports everything that is wrong. A file that cannot be
 read is reported as such (empty, truncated, not Parquet, wrong schema), never
-as a traceback.
+as a traceback. A folder that is not a dataset at all is an error of its own
+(:class:`~thermal_odometry_cli.errors.ManifestError`), not a list of problems.
 """
 
 from __future__ import annotations
@@ -32,8 +33,11 @@ from thermal_odometry_cli.dataset.schema import (
     AcquisitionRecord,
     Manifest,
     acquisition_dir,
+    has_dataset_files,
+    require_finite,
 )
-from thermal_odometry_cli.errors import ManifestError, ShardError
+from thermal_odometry_cli.dataset.writer import LOCK_FILE as WRITER_LOCK_FILE
+from thermal_odometry_cli.errors import DatasetError, ManifestError, ShardError
 
 Severity = Literal["error", "warning"]
 
@@ -42,6 +46,16 @@ Severity = Literal["error", "warning"]
 SEGMENT_SPEED_TOLERANCE_DPS = 0.5
 SEGMENT_SPEED_TOLERANCE_REL = 0.01
 FRAME_RATE_TOLERANCE = 0.25
+# The most of an acquisition's pixel values that may sit exactly on the sensor's
+# rails (PIXEL_MIN_C, PIXEL_MAX_C: where the MLX90640's output is clamped). A real
+# scene puts at most a few pixels there (a patch of clear sky, a flame), far
+# below 1%; more means clipped data: noise or gain beyond the sensor's range, a
+# broken readout, a simulator run with absurd settings.
+RAIL_FRACTION_MAX = 0.01
+# The MLX90640's operating range (datasheet): its ambient sensor Ta cannot read
+# outside it, so a value there is garbage (e.g. a NaN cast to int16).
+SENSOR_TEMP_MIN_C = -40.0
+SENSOR_TEMP_MAX_C = 85.0
 
 
 @dataclass(frozen=True)
@@ -111,12 +125,20 @@ def validate_dataset(root: Path, *, show_progress: bool = False) -> ValidationRe
 
     Returns:
         A report listing every problem found (empty when clean).
+
+    Raises:
+        ManifestError: ``root`` is not a dataset at all (missing, or no
+            manifest, temporary manifest or acquisitions directory in it).
+            A dataset whose manifest is missing or broken is reported as a
+            ``manifest`` problem instead.
     """
     root = Path(root)
     report = ValidationReport(root)
     try:
         manifest = Manifest.read(root)
     except ManifestError as e:
+        if not has_dataset_files(root):
+            raise
         report.add("error", "manifest", MANIFEST_FILE, str(e))
         return report
     report.acquisitions = len(manifest.acquisitions)
@@ -181,11 +203,30 @@ def validate_dataset(root: Path, *, show_progress: bool = False) -> ValidationRe
                 f"{MANIFEST_FILE}:{a.id}",
                 f"source is {a.source!r} in a dataset of {expected} data",
             )
+    _check_folds(manifest, report)
     from thermal_odometry_cli.progress import progress
 
     for a in progress(manifest.acquisitions, desc="validate", unit="acq", enabled=show_progress):
         _check_acquisition(root, manifest, a, report)
     return report
+
+
+def _check_folds(manifest: Manifest, report: ValidationReport) -> None:
+    from thermal_odometry_cli.dataset.split import unknown_acquisitions
+
+    try:
+        unknown = unknown_acquisitions(manifest)
+    except DatasetError as e:
+        report.add("error", "bad-folds", f"{MANIFEST_FILE}:folds", str(e))
+        return
+    for k, ids in sorted(unknown.items()):
+        report.add(
+            "error",
+            "fold-unknown-acquisition",
+            f"{MANIFEST_FILE}:fold {k}",
+            f"names {', '.join(ids)}, not in the dataset; run `todo split` to write the "
+            "folds again",
+        )
 
 
 def _check_files_present(root: Path, a: AcquisitionRecord, report: ValidationReport) -> None:
@@ -216,7 +257,7 @@ def _check_files_present(root: Path, a: AcquisitionRecord, report: ValidationRep
                 rel,
                 "leftover temporary file (a write was interrupted); `todo repair` sorts it out",
             )
-        elif p.name in (".writer.lock", MANIFEST_LOCK_FILE):
+        elif p.name in (WRITER_LOCK_FILE, MANIFEST_LOCK_FILE):
             report.add(
                 "warning",
                 "leftover-lock",
@@ -248,6 +289,7 @@ def _check_acquisition(
     columns: dict[str, list[np.ndarray]] = {
         k: [] for k in ("frame_index", "timestamp_ns", "speed_dps", "angle_deg", "segment_id")
     }
+    rails = _Rails()
     for s in a.shards:
         path = root / s.path
         if not s.path.startswith(f"{where_acq}/") or "/" in s.path[len(where_acq) + 1 :]:
@@ -295,6 +337,12 @@ def _check_acquisition(
         if nulls:
             report.add("error", "null-values", s.path, f"null values in {', '.join(nulls)}")
             continue
+        try:  # a NaN there would come back in a manifest rebuilt from this file
+            require_finite(
+                {"todo.acquisition": meta.acquisition, "todo.dataset": meta.dataset}, "metadata"
+            )
+        except ManifestError as e:
+            report.add("error", "bad-metadata", s.path, str(e))
         if meta.acquisition.get("id") != a.id:
             report.add(
                 "error",
@@ -320,10 +368,12 @@ def _check_acquisition(
                 f"frames {int(idx[0])}..{int(idx[-1])}, "
                 f"the manifest says {s.first_index}..{s.last_index}",
             )
-        _check_pixels(table, idx, s.path, report)
+        _check_pixels(table, idx, s.path, report, rails)
+        _check_sensor_temp(table, idx, s.path, report)
         for k in columns:
             col = table.column(k)
             columns[k].append((col.fill_null(NO_SEGMENT) if k == "segment_id" else col).to_numpy())
+    rails.check(where_acq, report)
     if not columns["frame_index"]:
         return
     cat = {k: np.concatenate(v) for k, v in columns.items()}
@@ -358,11 +408,47 @@ def _first(mask: np.ndarray, idx: np.ndarray) -> int:
     return int(idx[int(np.argmax(mask))])
 
 
-def _check_pixels(table: Any, idx: np.ndarray, where: str, report: ValidationReport) -> None:
+@dataclass
+class _Rails:
+    """Pixel values on the sensor's rails, summed over an acquisition's shards."""
+
+    low: int = 0
+    high: int = 0
+    values: int = 0
+    first: int | None = None  # the first frame index with a pixel on a rail
+
+    def add(self, values: np.ndarray, idx: np.ndarray) -> None:
+        low = values == round(PIXEL_MIN_C * PIXEL_SCALE)
+        high = values == round(PIXEL_MAX_C * PIXEL_SCALE)
+        self.low += int(low.sum())
+        self.high += int(high.sum())
+        self.values += values.size
+        on = (low | high).any(axis=1)
+        if on.any() and self.first is None:
+            self.first = _first(on, idx)
+
+    def check(self, where: str, report: ValidationReport) -> None:
+        n = self.low + self.high
+        if not self.values or n <= RAIL_FRACTION_MAX * self.values:
+            return
+        report.add(
+            "error",
+            "pixel-rails",
+            f"{where}@frame {self.first}",
+            f"{100 * n / self.values:.1f}% of its pixel values sit on the sensor's rails "
+            f"({self.low} at {PIXEL_MIN_C:g} degC, {self.high} at {PIXEL_MAX_C:g} degC; "
+            f"a real scene stays under {100 * RAIL_FRACTION_MAX:g}%): the data is clipped",
+        )
+
+
+def _check_pixels(
+    table: Any, idx: np.ndarray, where: str, report: ValidationReport, rails: _Rails
+) -> None:
     pix = table.column("pixels").combine_chunks()
     if not len(pix):
         return
     values = pix.flatten().to_numpy().reshape(len(pix), -1)
+    rails.add(values, idx)
     lo, hi = values.min(axis=1), values.max(axis=1)
     bad = (lo < PIXEL_MIN_C * PIXEL_SCALE) | (hi > PIXEL_MAX_C * PIXEL_SCALE)
     if bad.any():
@@ -382,6 +468,20 @@ def _check_pixels(table: Any, idx: np.ndarray, where: str, report: ValidationRep
             f"{int(dead.sum())} constant frame(s) "
             f"(every pixel {lo[int(np.argmax(dead))] / PIXEL_SCALE:g} degC): "
             "a dead or stuck sensor",
+        )
+
+
+def _check_sensor_temp(table: Any, idx: np.ndarray, where: str, report: ValidationReport) -> None:
+    ta = table.column("sensor_temp").to_numpy()
+    bad = (ta < SENSOR_TEMP_MIN_C * PIXEL_SCALE) | (ta > SENSOR_TEMP_MAX_C * PIXEL_SCALE)
+    if bad.any():
+        report.add(
+            "error",
+            "sensor-temp-range",
+            f"{where}@frame {_first(bad, idx)}",
+            f"{int(bad.sum())} frame(s) with a sensor temperature outside the MLX90640's "
+            f"{SENSOR_TEMP_MIN_C:g}..{SENSOR_TEMP_MAX_C:g} degC "
+            f"(min {ta.min() / PIXEL_SCALE:g}, max {ta.max() / PIXEL_SCALE:g})",
         )
 
 

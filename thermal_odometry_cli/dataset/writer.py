@@ -42,6 +42,7 @@ from thermal_odometry_cli.dataset.files import (
 from thermal_odometry_cli.dataset.schema import (
     ACQUISITION_ID,
     MANIFEST_FILE,
+    MANIFEST_LOCK_FILE,
     NO_SEGMENT,
     PART_FILE,
     SHARD_FILE,
@@ -403,7 +404,7 @@ class AcquisitionWriter:
                     "acquisitions in separate datasets (use another --data)"
                 )
             return manifest
-        if root.exists() and any(p.name != ".manifest.lock" for p in root.iterdir()):
+        if root.exists() and any(p.name != MANIFEST_LOCK_FILE for p in root.iterdir()):
             raise DatasetError(
                 f"{root} is not empty and has no {MANIFEST_FILE}; not writing into it "
                 f"(if it is a dataset that lost its manifest, run `todo repair --data {root}`)"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,8 @@ from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_wi
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
 
 HORIZONS_S = (1.0, 10.0, 60.0)
+
+log = logging.getLogger(__name__)
 
 
 def _train_mean(data: Path, train: list[str], nf: int) -> float:
@@ -89,22 +92,36 @@ def _result(
     }
 
 
-def _check_held_out(checkpoint: Path, test: list[str]) -> None:
-    """Refuse to evaluate a run on acquisitions it was trained on (its run.json says)."""
-    import json
+def _check_run(checkpoint: Path, manifest: Manifest, test: list[str]) -> bool | None:
+    """Check a run against the data it is evaluated on (its run.json says what it saw).
 
-    from thermal_odometry_cli.training.fit import RUN_FILE, TrainingError
+    Refuses a run trained on an acquisition this fold holds out. Returns whether
+    the data under the run's training acquisitions is the data it was trained on
+    (its fingerprint), and logs a warning when it is not; None for a bare
+    checkpoint, which has nothing to check against.
+    """
+    from thermal_odometry_cli.training.fit import TrainingError, fingerprint, read_run_info
 
-    info_path = checkpoint.parent / RUN_FILE
-    if not info_path.exists():
-        return  # a bare checkpoint: nothing to check it against
-    seen = set(json.loads(info_path.read_text()).get("train_acquisitions", []))
-    leak = sorted(seen & set(test))
+    info = read_run_info(checkpoint.parent)
+    if info is None:
+        return None
+    seen = list(info.get("train_acquisitions", []))
+    leak = sorted(set(seen) & set(test))
     if leak:
         raise TrainingError(
             f"{checkpoint.parent} was trained on {', '.join(leak)}, which this fold holds out; "
             "evaluate it on the fold it was trained for"
         )
+    same = info.get("data_fingerprint") == fingerprint(manifest, seen)
+    if not same:
+        log.warning(
+            "%s was trained on other data than this dataset (its data fingerprint differs: "
+            "trained on %s); these numbers do not describe this dataset's fold, unless you "
+            "meant to test it on new data",
+            checkpoint.parent,
+            info.get("data", "unknown data"),
+        )
+    return same
 
 
 def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
@@ -116,7 +133,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     nf, nr = model.nf, model.nr
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k)
-    _check_held_out(checkpoint, list(f.test))
+    same_data = _check_run(checkpoint, manifest, list(f.test))
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     w = make_windows(frames, nf, nr)
     pred = predict(model, scale, w.x)
@@ -125,6 +142,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     allw = _all_windows(frames, nf, nr)
     speeds = predict(model, scale, allw.x)
     result["heading_rmse_deg"] = _heading(frames, nf, allw.start, speeds, s.fps)
+    result["trained_on_this_data"] = same_data
     return result
 
 
@@ -155,12 +173,12 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict
 def evaluate_with_baseline(
     data: Path, fold_k: int, checkpoint: Path, plots: Path
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The CNN's and the baseline's metrics on fold ``fold_k``, the CNN's plots in ``plots``."""
+    """The CNN's and the baseline's metrics on fold ``fold_k``, their plots in ``plots``."""
     from thermal_odometry_cli.evaluation.report import plot_result
 
     result = evaluate_model(data, fold_k, checkpoint)
-    plot_result(result, plots, f"eval-fold-{fold_k}")
     base = evaluate_baseline(data, fold_k, result["nf"], result["nr"])
+    plot_result(result, plots, f"eval-fold-{fold_k}", baseline=base)
     for r in (result, base):
         r.pop("_plot")
     return result, base

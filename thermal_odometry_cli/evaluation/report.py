@@ -28,8 +28,29 @@ def format_result(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_result(r: dict[str, Any], out_dir: Path, name: str) -> list[Path]:
-    """Predicted vs true speed, and error by speed, as PNGs in ``out_dir``."""
+def _label(r: dict[str, Any]) -> str:
+    """A result's name in a legend, with its RMSE."""
+    name = {"cnn": "CNN", "phase-correlation": "phase-correlation baseline"}.get(
+        r["model"], r["model"]
+    )
+    return f"{name} (RMSE {r['rmse']:.1f} deg/s)"
+
+
+def plot_result(
+    r: dict[str, Any], out_dir: Path, name: str, baseline: dict[str, Any] | None = None
+) -> list[Path]:
+    """Predicted vs true speed, and error by speed, as PNGs in ``out_dir``.
+
+    Args:
+        r: a result of :func:`~thermal_odometry_cli.evaluation.evaluate.evaluate_model`
+            (with its ``_plot`` predictions).
+        out_dir: where the PNGs go (created if missing).
+        name: the PNGs' file-name prefix.
+        baseline: the baseline's result on the same windows, drawn beside ``r``.
+
+    Returns:
+        The paths written: ``NAME-pred-vs-true.png``, ``NAME-error-by-speed.png``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,25 +58,41 @@ def plot_result(r: dict[str, Any], out_dir: Path, name: str) -> list[Path]:
     import numpy as np
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    y, pred = np.array(r["_plot"]["y"]), np.array(r["_plot"]["pred"])
+    shown = [r] if baseline is None else [r, baseline]
+    colours = ("tab:blue", "tab:orange")
+    what = f"fold {r['fold']}, Nf={r['nf']} Nr={r['nr']}"
     paths = []
-    fig, ax = plt.subplots(figsize=(4.5, 4.5), dpi=100)
-    ax.scatter(y, pred, s=4, alpha=0.4)
-    lim = max(200.0, float(np.abs(np.r_[y, pred]).max(initial=0)))
-    ax.plot([-lim, lim], [-lim, lim], "r-", lw=1)
+    fig, ax = plt.subplots(figsize=(5.0, 5.0), dpi=100)
+    lim = 200.0
+    for res, colour, marker in zip(shown, colours, ("o", "^"), strict=False):
+        y, pred = np.array(res["_plot"]["y"]), np.array(res["_plot"]["pred"])
+        lim = max(lim, float(np.abs(np.r_[y, pred]).max(initial=0)))
+        ax.scatter(y, pred, s=14, alpha=0.5, c=colour, marker=marker, lw=0, label=_label(res))
+    # thin and dashed, under the points: a baseline on it must stay visible
+    ax.plot([-lim, lim], [-lim, lim], "--", c="0.4", lw=0.8, zorder=0, label="true speed")
     ax.set_xlabel("true speed (deg/s)")
     ax.set_ylabel("predicted speed (deg/s)")
-    ax.set_title(f"fold {r['fold']}, {r['model']}: RMSE {r['rmse']:.1f} deg/s", fontsize=9)
+    ax.set_title(f"{what}: predicted vs true speed", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8, markerscale=2)
     paths.append(out_dir / f"{name}-pred-vs-true.png")
     fig.tight_layout()
     fig.savefig(paths[-1])
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
-    sp = [p["speed"] for p in r["per_speed"]]
-    ax.bar(sp, [p["rmse"] for p in r["per_speed"]], width=8)
+    fig, ax = plt.subplots(figsize=(5.5, 3.4), dpi=100)
+    speeds = sorted({p["speed"] for res in shown for p in res["per_speed"]})
+    step = float(np.diff(speeds).min()) if len(speeds) > 1 else 20.0
+    width = 0.8 * step / len(shown)
+    for i, (res, colour) in enumerate(zip(shown, colours, strict=False)):
+        offset = (i - (len(shown) - 1) / 2) * width  # side by side around each speed
+        sp = [p["speed"] + offset for p in res["per_speed"]]
+        rmse = [p["rmse"] for p in res["per_speed"]]
+        ax.bar(sp, rmse, width=width, color=colour, label=_label(res))
+    ax.set_xticks(speeds)
+    ax.tick_params(axis="x", labelsize=8)
     ax.set_xlabel("|speed| (deg/s)")
     ax.set_ylabel("RMSE (deg/s)")
-    ax.set_title(f"fold {r['fold']}, {r['model']}: error by speed", fontsize=9)
+    ax.set_title(f"{what}: error by speed", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8)
     paths.append(out_dir / f"{name}-error-by-speed.png")
     fig.tight_layout()
     fig.savefig(paths[-1])

@@ -16,6 +16,7 @@ import io
 import json
 import os
 import re
+import shlex
 import shutil
 import tarfile
 from dataclasses import dataclass
@@ -376,13 +377,39 @@ def license_text(cfg: ReleaseConfig) -> str:
     return f"This dataset is licensed under {cfg.license} (SPDX identifier).\n"
 
 
-def build_release(
-    data: Path, version: str | None, config_path: Path, out: Path
-) -> tuple[Path, Path]:
+@dataclass(frozen=True)
+class ReleaseResult:
+    """What :func:`build_release` wrote."""
+
+    version: str
+    directory: Path  # out/NAME-X.Y.Z
+    archive: Path  # out/NAME-X.Y.Z.tar.gz, beside its .sha256
+    sha256: str  # of the archive
+    bytes: int  # of the archive
+    files: int  # listed in SHA256SUMS (every file of the directory but SHA256SUMS)
+    warnings: tuple[str, ...]  # release.toml's unanswered fields and unknown keys
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form (``todo release --json``)."""
+        return {
+            "version": self.version,
+            "directory": str(self.directory),
+            "archive": str(self.archive),
+            "sha256": self.sha256,
+            "sha256_file": str(self.archive.parent / (self.archive.name + ".sha256")),
+            "bytes": self.bytes,
+            "files": self.files,
+            "warnings": list(self.warnings),
+        }
+
+
+def build_release(data: Path, version: str | None, config_path: Path, out: Path) -> ReleaseResult:
     """Build ``out/NAME-VERSION/`` and its archive.
 
     Returns:
-        The release directory and the archive.
+        The release directory, the archive with its sha256 and size, and the warnings
+        about ``config_path`` (each unanswered question, each unknown key) for the
+        caller to show.
 
     Raises:
         ReleaseError: the dataset does not validate, the version is not X.Y.Z,
@@ -400,7 +427,7 @@ def build_release(
         first = report.errors[0]
         raise ReleaseError(
             f"{data} does not validate ({len(report.errors)} errors, e.g. {first.where}: "
-            f"{first.message}); run `todo validate --data {data}`"
+            f"{first.message}); run `todo validate --data {shlex.quote(str(data))}`"
         )
     name = f"{cfg.name}-{version}"
     target, archive = Path(out) / name, Path(out) / f"{name}.tar.gz"
@@ -434,7 +461,15 @@ def build_release(
     write_archive(target, archive, f.epoch)
     digest = sha256_file(archive)
     (archive.parent / (archive.name + ".sha256")).write_text(f"{digest}  {archive.name}\n")
-    return target, archive
+    return ReleaseResult(
+        version=version,
+        directory=target,
+        archive=archive,
+        sha256=digest,
+        bytes=archive.stat().st_size,
+        files=len(files),
+        warnings=tuple(cfg.warnings(config_path, simulated=f.manifest.simulated)),
+    )
 
 
 def write_archive(src: Path, archive: Path, epoch: int) -> None:

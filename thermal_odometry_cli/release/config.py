@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -59,6 +60,32 @@ other = ""
 """
 
 
+# What to write for each field left empty, for the warning `todo release` gives about it,
+# in the template's order (name and version are not here: an empty one is an error).
+HINTS: dict[str, str] = {
+    "title": 'title = "...", the title shown on the dataset card',
+    "authors": 'authors = ["Family, Given"], one entry per person or organisation; until then '
+    'CITATION.cff and croissant.json name the author "Unknown"',
+    "contact": 'contact = "..." with an e-mail address or a URL to write to about the dataset',
+    "license": 'license = "CC-BY-4.0" (an SPDX identifier)',
+    "url": 'url = "https://..." where it will be published; until then croissant.json says '
+    "https://example.invalid/not-yet-published",
+    "description": 'description = "..." saying what the dataset is, in a paragraph',
+    "purpose": 'purpose = "...": for what purpose was the dataset created?',
+    "funding": 'funding = "...": who funded it (or "none")?',
+    "collectors": 'collectors = "...": who collected the data, and were they paid?',
+    "ethical_review": 'ethical_review = "...": was there an ethical review?',
+    "consent": 'consent = "...": were people recorded, and did they consent?',
+    "intended_uses": 'intended_uses = "...": what is the dataset for?',
+    "out_of_scope_uses": 'out_of_scope_uses = "...": what should it not be used for?',
+    "limitations": 'limitations = "...": known biases, risks and limitations beyond those the '
+    "data shows",
+    "maintenance": 'maintenance = "...": who hosts it, and how will errata and new versions be '
+    "handled?",
+    "other": 'other = "...": anything else a user should know (or "none")',
+}
+
+
 @dataclass(frozen=True)
 class ReleaseConfig:
     """The curator's answers (empty string: not answered)."""
@@ -88,12 +115,39 @@ class ReleaseConfig:
         value = getattr(self, name)
         return str(value).strip() or UNANSWERED
 
+    def unanswered(self, *, simulated: bool = False) -> list[str]:
+        """The fields left empty, in the template's order.
+
+        Args:
+            simulated: the data is simulated, so nobody was recorded and ``consent``
+                is not asked (the release says so itself).
+        """
+
+        def empty(value: str | tuple[str, ...]) -> bool:
+            return not (value.strip() if isinstance(value, str) else any(a.strip() for a in value))
+
+        return [n for n in HINTS if empty(getattr(self, n)) and not (simulated and n == "consent")]
+
+    def warnings(self, path: Path, *, simulated: bool = False) -> list[str]:
+        """One line per unanswered field and per unknown key of the file at ``path``,
+        each saying what to write (the CLI prints them; the library never does)."""
+        out = [
+            f"{path}: {n} is not answered; write {HINTS[n]}"
+            for n in self.unanswered(simulated=simulated)
+        ]
+        known = [f.name for f in fields(self) if f.name != "extra"]
+        for key in self.extra:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"the fields are {', '.join(known)}"
+            out.append(f"{path}: unknown field {key!r} is ignored; {hint}")
+        return out
+
     @classmethod
     def read(cls, path: Path) -> ReleaseConfig:
         """Read a release.toml.
 
         Raises:
-            ReleaseError: missing, not TOML, or a value of the wrong type.
+            ReleaseError: missing, not TOML, a value of the wrong type, or an empty name.
         """
         try:
             data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
@@ -112,6 +166,8 @@ class ReleaseConfig:
                 kw[k] = tuple(v)
             elif not isinstance(v, str):
                 raise ReleaseError(f"{path}: {k} must be a string")
+        if not str(kw.get("name", cls.name)).strip():
+            raise ReleaseError(f"{path}: name must not be empty (the release is NAME-X.Y.Z)")
         return cls(**kw, extra={k: v for k, v in data.items() if k not in known})
 
 

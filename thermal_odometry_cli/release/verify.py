@@ -8,6 +8,7 @@ import tarfile
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 from thermal_odometry_cli.dataset.files import sha256_file
 from thermal_odometry_cli.release.build import DATA_DIR, METADATA_FILES
@@ -23,6 +24,15 @@ class VerifyReport:
     @property
     def ok(self) -> bool:
         return not self.problems
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form (``todo release verify --json``)."""
+        return {
+            "path": str(self.root),
+            "ok": self.ok,
+            "files": self.files,
+            "problems": self.problems,
+        }
 
 
 def safe_extract(archive: Path, target: Path) -> Path:

@@ -17,7 +17,9 @@ Presets: ``paper`` reproduces Table 1 of the paper exactly (51,561 frames),
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime, timedelta
@@ -26,13 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from thermal_odometry_cli.dataset.files import update_manifest
+from thermal_odometry_cli.dataset.files import (
+    manifest_lock,
+    remove_durably,
+    update_manifest,
+    write_manifest,
+)
 from thermal_odometry_cli.dataset.schema import (
+    ACQUISITION_ID,
     ENVIRONMENTS,
     MANIFEST_FILE,
     FrameBatch,
     Manifest,
     SensorConfig,
+    acquisition_dir,
 )
 from thermal_odometry_cli.dataset.writer import AcquisitionWriter, WriterConfig
 from thermal_odometry_cli.errors import AcquisitionExistsError, ThermalOdometryError
@@ -75,6 +84,22 @@ class SimulationError(ThermalOdometryError):
     """The simulator cannot run with these settings."""
 
 
+class SimulationInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped :func:`simulate_dataset`; what is on disk validates and resumes.
+
+    A ``KeyboardInterrupt``, so that whoever does not know it still stops.
+
+    Attributes:
+        data: The dataset directory.
+        done: Acquisitions written whole.
+        total: Acquisitions the simulation makes.
+    """
+
+    def __init__(self, data: Path, done: int, total: int) -> None:
+        super().__init__(f"{done} of {total} acquisitions written to {data}")
+        self.data, self.done, self.total = data, done, total
+
+
 @dataclass(frozen=True)
 class SimulateConfig:
     """What ``todo simulate`` generates.
@@ -89,6 +114,13 @@ class SimulateConfig:
         sensor: The simulated camera.
         servo: The simulated servo.
         counts: Frames per acquisition per environment (default: the preset's).
+        resume: Finish the simulation of these settings that ``data`` holds,
+            interrupted: keep the acquisitions written whole, simulate the rest
+            (the one that was being written from its start). The result is the
+            uninterrupted run's, file for file.
+
+    Raises:
+        SimulationError: a setting is out of range or not a finite number.
     """
 
     data: Path = Path("data")
@@ -100,8 +132,10 @@ class SimulateConfig:
     sensor: SensorParams = field(default_factory=SensorParams)
     servo: ServoParams = field(default_factory=ServoParams)
     counts: dict[str, list[int]] | None = None
+    resume: bool = False
 
     def __post_init__(self) -> None:
+        self._check_numbers()
         if self.counts is None:
             if self.preset not in PRESETS:
                 raise SimulationError(
@@ -114,6 +148,23 @@ class SimulateConfig:
         unknown = set(self.counts) - set(ENVIRONMENTS)
         if unknown:
             raise SimulationError(f"the simulator has no model of {', '.join(sorted(unknown))}")
+
+    def _check_numbers(self) -> None:
+        """Refuse non-finite settings (``nan`` passes every ``<`` check and poisons the frames)."""
+        numbers: list[tuple[str, Any]] = [
+            ("accel_dps2", self.accel_dps2),
+            *((f"limits_deg[{i}]", v) for i, v in enumerate(self.limits_deg)),
+            *((f"speeds_dps[{i}]", v) for i, v in enumerate(self.speeds_dps)),
+            *((f"sensor.{k}", v) for k, v in asdict(self.sensor).items()),
+            *((f"servo.{k}", v) for k, v in asdict(self.servo).items()),
+        ]
+        for name, v in numbers:
+            if isinstance(v, int | float) and not isinstance(v, bool) and not math.isfinite(v):
+                raise SimulationError(f"{name} must be a finite number, got {v!r}")
+        if not self.accel_dps2 > 0:
+            raise SimulationError(f"accel_dps2 must be > 0, got {self.accel_dps2!r}")
+        if self.sensor.noise_scale < 0:
+            raise SimulationError(f"noise_scale must be >= 0, got {self.sensor.noise_scale!r}")
 
     @property
     def total_frames(self) -> int:
@@ -229,25 +280,32 @@ def sensor_config(params: SensorParams) -> SensorConfig:
 
 
 def simulate_dataset(config: SimulateConfig, *, show_progress: bool = False) -> Manifest:
-    """Generate a whole dataset in ``config.data``.
+    """Generate a whole dataset in ``config.data`` (or finish one, with ``config.resume``).
+
+    Ctrl-C closes the acquisition being written (the dataset validates) and
+    raises :class:`SimulationInterrupted`; the same settings with ``resume``
+    then finish it.
 
     Raises:
-        AcquisitionExistsError: ``config.data`` already holds a dataset.
-        SimulationError: the settings cannot be simulated.
+        AcquisitionExistsError: ``config.data`` already holds a dataset (and
+            ``resume`` is off).
+        SimulationError: the settings cannot be simulated, or (``resume``) the
+            dataset was simulated with other settings, or is no simulation.
+        SimulationInterrupted: Ctrl-C.
     """
     from thermal_odometry_cli.progress import progress
 
     root = Path(config.data)
-    if (root / MANIFEST_FILE).exists():
+    jobs = _jobs(config)
+    sim = _settings(config)
+    sim["acquisitions"] = {}
+    if (root / MANIFEST_FILE).exists() and not config.resume:
         raise AcquisitionExistsError(
             f"{root} already holds a dataset, not overwriting; pass another --data or remove it"
+            + _unfinished_hint(root, config, jobs)
         )
-    assert config.counts is not None
-    sim = config.to_dict()
-    sim["acquisitions"] = {}
-    jobs = [
-        (env, i + 1, n) for env in ENVIRONMENTS for i, n in enumerate(config.counts.get(env, []))
-    ]
+    if config.resume:
+        sim["acquisitions"] = _prepare_resume(root, config, jobs)
     bar = progress(
         range(config.total_frames),
         desc=f"simulate {config.preset}",
@@ -255,28 +313,159 @@ def simulate_dataset(config: SimulateConfig, *, show_progress: bool = False) -> 
         enabled=show_progress,
     )
     ticks = iter(bar)
-    for env, index, n in jobs:
-        acq = AcquisitionSim(config, env, index, n)
-        with AcquisitionWriter.create(
-            root,
-            env,
-            sensor=sensor_config(config.sensor),
-            speeds_dps=config.speeds_dps,
-            simulated=True,
-            simulator=sim,
-            started_utc=acq.started_utc,
-            config=WriterConfig(durable_frames=CHUNK_FRAMES),
-        ) as w:
-            for batch in acq.chunks():
-                w.append(batch)
-                for _ in range(len(batch)):
+    try:
+        for env, index, n in jobs:
+            acq_id = ACQUISITION_ID.format(environment=env, index=index)
+            if acq_id in sim["acquisitions"]:  # written whole before an interrupt
+                for _ in range(n):
                     next(ticks, None)
-        sim["acquisitions"][w.record.id] = {
-            **acq.world.params,
-            "passes": len(acq.plan.passes),
-            "dwell_s": round(acq.plan.dwell_s, 3),
-        }
-        update_manifest(root, lambda m: replace(m, simulator=dict(sim)))
+                continue
+            acq = AcquisitionSim(config, env, index, n)
+            with AcquisitionWriter.create(
+                root,
+                env,
+                sensor=sensor_config(config.sensor),
+                speeds_dps=config.speeds_dps,
+                acquisition_id=acq_id,
+                simulated=True,
+                simulator=sim,
+                started_utc=acq.started_utc,
+                config=WriterConfig(durable_frames=CHUNK_FRAMES),
+            ) as w:
+                for batch in acq.chunks():
+                    w.append(batch)
+                    for _ in range(len(batch)):
+                        next(ticks, None)
+            sim["acquisitions"] = {
+                **sim["acquisitions"],
+                w.record.id: {
+                    **acq.world.params,
+                    "passes": len(acq.plan.passes),
+                    "dwell_s": round(acq.plan.dwell_s, 3),
+                },
+            }
+            # The simulator's record of an acquisition is what marks it whole (see _whole).
+            record = dict(sim)
+            update_manifest(root, lambda m: replace(m, simulator=record))  # noqa: B023
+    except KeyboardInterrupt as e:
+        raise SimulationInterrupted(root, len(sim["acquisitions"]), len(jobs)) from e
     for _ in ticks:  # finish the bar
         pass
     return Manifest.read(root)
+
+
+def _jobs(config: SimulateConfig) -> list[tuple[str, int, int]]:
+    """(environment, index, frames) of every acquisition, in the order they are simulated."""
+    assert config.counts is not None
+    return [
+        (env, i + 1, n) for env in ENVIRONMENTS for i, n in enumerate(config.counts.get(env, []))
+    ]
+
+
+def _settings(config: SimulateConfig) -> dict[str, Any]:
+    """The settings as the manifest's ``simulator`` record holds them (through JSON)."""
+    return dict(json.loads(json.dumps(config.to_dict())))
+
+
+def _settings_diff(have: Any, want: dict[str, Any], prefix: str = "") -> list[str]:
+    """Where the dataset's simulator settings differ from ``want``, in words."""
+    if not isinstance(have, dict):
+        return [f"{prefix.rstrip('.') or 'simulator'} {have!r} (dataset)"]
+    out = []
+    for key in sorted(set(have) | set(want)):
+        if key == "acquisitions" and not prefix:
+            continue
+        a, b = have.get(key), want.get(key)
+        if isinstance(a, dict) and isinstance(b, dict) and key != "counts":
+            out += _settings_diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {a!r} (dataset) vs {b!r} (now)")
+    return out
+
+
+def _whole(manifest: Manifest, jobs: list[tuple[str, int, int]]) -> dict[str, Any]:
+    """The simulator records of the acquisitions written whole, in simulation order.
+
+    Whole: closed, with every frame, and recorded by the simulator (it records
+    an acquisition only after its writer closed it).
+    """
+    listed = {a.id: a for a in manifest.acquisitions}
+    records = dict((manifest.simulator or {}).get("acquisitions") or {})
+    out = {}
+    for env, index, n in jobs:
+        acq_id = ACQUISITION_ID.format(environment=env, index=index)
+        a = listed.get(acq_id)
+        if a is not None and a.status == "closed" and a.frames == n and acq_id in records:
+            out[acq_id] = records[acq_id]
+    return out
+
+
+def _unfinished_hint(root: Path, config: SimulateConfig, jobs: list[tuple[str, int, int]]) -> str:
+    try:
+        m = Manifest.read(root)
+    except ThermalOdometryError:
+        return ""
+    if not m.simulated or _settings_diff(dict(m.simulator or {}), _settings(config)):
+        return ""
+    done = len(_whole(m, jobs))
+    if done == len(jobs):
+        return ""
+    return (
+        f" (it is this simulation, interrupted after {done} of {len(jobs)} acquisitions: "
+        "run the same command with --resume to finish it)"
+    )
+
+
+def _prepare_resume(
+    root: Path, config: SimulateConfig, jobs: list[tuple[str, int, int]]
+) -> dict[str, Any]:
+    """Check an interrupted simulation, bring it to a state to go on from.
+
+    A crash is first repaired as ``todo repair`` would; acquisitions not
+    written whole are then removed (they are simulated again from their
+    start: the same seed gives the same frames). Nothing is changed when the
+    settings differ.
+
+    Returns:
+        The simulator records of the acquisitions that are kept.
+    """
+    from thermal_odometry_cli.dataset.repair import repair_dataset
+
+    want = _settings(config)
+    if (root / MANIFEST_FILE).exists():
+        _check_resumable(root, Manifest.read(root), want)
+    if not root.is_dir() or not any(p.name != ".manifest.lock" for p in root.iterdir()):
+        return {}  # interrupted before anything was written: start from the beginning
+    repair_dataset(root)
+    if not (root / MANIFEST_FILE).exists():
+        return {}  # nothing was ever written (repair removed what was left)
+    with manifest_lock(root):
+        manifest = Manifest.read(root)
+        _check_resumable(root, manifest, want)
+        whole = _whole(manifest, jobs)
+        dropped = [a for a in manifest.acquisitions if a.id not in whole]
+        kept = manifest
+        for a in dropped:
+            kept = kept.without_acquisition(a.id)
+        write_manifest(root, replace(kept, simulator={**want, "acquisitions": whole}))
+    for a in dropped:
+        log.info("simulating %s again from its start (%d frames were written)", a.id, a.frames)
+        remove_durably([root / s.path for s in a.shards])
+        adir = acquisition_dir(root, a.id)
+        if adir.is_dir() and not any(adir.iterdir()):
+            adir.rmdir()
+    return whole
+
+
+def _check_resumable(root: Path, manifest: Manifest, want: dict[str, Any]) -> None:
+    if not manifest.simulated or manifest.simulator is None:
+        raise SimulationError(
+            f"{root} holds recorded data, not a simulation: there is nothing to resume; "
+            "pass another --data"
+        )
+    diffs = _settings_diff(dict(manifest.simulator), want)
+    if diffs:
+        raise SimulationError(
+            f"{root} was simulated with other settings: {'; '.join(diffs)}; resume it with the "
+            "settings of its manifest's `simulator` record, or pass another --data"
+        )

@@ -25,7 +25,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,6 +41,11 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FILE = "checkpoint.pt"
 RUN_FILE = "run.json"
+NF_MIN_REASON = (
+    "--nf must be at least 2: the speed is read from how the scene moves between "
+    "frames, and a single frame holds none of that (only its motion blur); the "
+    "phase-correlation baseline beside every evaluation needs two frames too"
+)
 CHECKPOINT_FORMAT = "todo-checkpoint"
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
@@ -92,6 +97,8 @@ class TrainConfig:
         from thermal_odometry_cli.dataset.windows import check_nf_nr
 
         check_nf_nr(self.nf, self.nr)
+        if self.nf < 2:
+            raise TrainingError(NF_MIN_REASON)
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.fold < 1:
             raise TrainingError("--epochs, --batch-size, --fold must be >= 1 and --lr > 0")
         if self.device not in DEVICES:
@@ -119,6 +126,42 @@ class TrainConfig:
 def run_dir(runs: Path, nf: int, nr: int, fold: int) -> Path:
     """``runs/nf3-nr1/fold-4``."""
     return Path(runs) / f"nf{nf}-nr{nr}" / f"fold-{fold}"
+
+
+def read_run_info(directory: Path) -> dict[str, Any] | None:
+    """A run directory's ``run.json``, or None when it has none.
+
+    Raises:
+        TrainingError: it is not readable JSON (a damaged run).
+    """
+    path = Path(directory) / RUN_FILE
+    try:
+        info = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise TrainingError(
+            f"{path} is damaged ({e}); remove the run directory {directory} and train it again"
+        ) from None
+    if not isinstance(info, dict):
+        raise TrainingError(f"{path} is not a run file (not a JSON object)")
+    return info
+
+
+def describe_difference(info: dict[str, Any], recipe: dict[str, Any], fp: str) -> str:
+    """What differs between a run's ``run.json`` and a new recipe and data fingerprint.
+
+    Example: ``"epochs: 40 in the run, 10 now; lr: 0.001 in the run, 0.01 now"``.
+    """
+    old = info.get("recipe") or {}
+    diffs = [
+        f"{k}: {old.get(k, 'unset')} in the run, {recipe.get(k, 'unset')} now"
+        for k in sorted(set(old) | set(recipe))
+        if old.get(k) != recipe.get(k)
+    ]
+    if info.get("data_fingerprint") != fp:
+        diffs.append(f"the data differs from {info.get('data', 'the data it was trained on')}")
+    return "; ".join(diffs) or "nothing recorded differs"
 
 
 def fingerprint(manifest: Manifest, acquisitions: list[str]) -> str:
@@ -191,34 +234,70 @@ def denormals_flushed() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
+def _damage(path: Path) -> str | None:
+    """Why ``path`` cannot be a checkpoint before unpickling anything: the file is
+    empty, not a PyTorch file at all, or a PyTorch archive that is truncated or
+    damaged. None when it looks whole (then ``weights_only`` judges its contents)."""
+    import zipfile
+
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        return f"{path} is empty (0 bytes): a damaged copy; copy or train it again"
+    if head.startswith(b"PK"):  # torch.save's zip archive
+        try:
+            with zipfile.ZipFile(path) as z:
+                bad = z.testzip()
+        except (zipfile.BadZipFile, EOFError, OSError) as e:
+            size = path.stat().st_size
+            return (
+                f"{path} is a truncated or damaged PyTorch file ({size} bytes: {e}); "
+                "copy or train it again"
+            )
+        if bad is not None:
+            return f"{path} is a damaged PyTorch file ({bad} fails its CRC); copy or train it again"
+        return None
+    if head[:1] == b"\x80":  # a legacy (pre-1.6) pickle: weights_only decides
+        return None
+    return (
+        f"{path} is not a checkpoint (not a PyTorch file); todo's checkpoints are "
+        f"RUNS/nfN-nrR/fold-K/{CHECKPOINT_FILE}"
+    )
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Load a checkpoint without running any code in it.
 
     Raises:
-        TrainingError: missing, not a todo checkpoint, or crafted to run code.
+        TrainingError: missing; corrupt (empty, truncated, damaged); the wrong kind
+            of file (not PyTorch, or not todo's); or unsafe (it holds objects
+            whose unpickling could run code).
     """
     import pickle
 
     import torch
 
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        damage = _damage(path)
     except FileNotFoundError:
         raise TrainingError(f"no checkpoint at {path}") from None
-    except (
-        pickle.UnpicklingError,
-        RuntimeError,
-        EOFError,
-        ValueError,
-        AttributeError,
-        KeyError,
-    ) as e:
+    if damage:
+        raise TrainingError(damage)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
         raise TrainingError(
-            f"refusing {path}: it is not a plain-tensor todo checkpoint and loading it could "
-            f"run code ({str(e).splitlines()[0][:160]})"
+            f"refusing {path}: it holds objects other than tensors and plain values, and "
+            f"loading them could run code ({str(e).splitlines()[0][:160]}); only load it "
+            "with torch yourself if you trust where it came from"
+        ) from None
+    except (RuntimeError, EOFError, ValueError, AttributeError, KeyError, IndexError) as e:
+        raise TrainingError(
+            f"{path} cannot be read as a PyTorch file ({str(e).splitlines()[0][:160]}); "
+            "it is damaged or not a checkpoint"
         ) from None
     if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-        raise TrainingError(f"{path} is not a todo checkpoint")
+        raise TrainingError(f"{path} is a PyTorch file but not a todo checkpoint")
     missing = [k for k in ("nf", "nr", "norm_scale", "epoch", "model") if k not in obj]
     if missing:
         raise TrainingError(f"{path} is an incomplete todo checkpoint (no {', '.join(missing)})")
@@ -238,8 +317,17 @@ def prepare(config: TrainConfig, train_ids: list[str]) -> tuple[Any, Any, Any]:
     return norm.apply(w.x), w.y, norm
 
 
-def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
+def train(
+    config: TrainConfig,
+    *,
+    show_progress: bool = False,
+    on_estimate: Callable[[Estimate], None] | None = None,
+) -> RunResult:
     """Train one fold (or finish an interrupted run with ``resume``).
+
+    ``on_estimate`` is called once before the first epoch with how long the
+    epochs left will take, timed on a few steps of a copy of the model (the run
+    itself is untouched: same weights with or without it).
 
     Raises:
         TrainingError: the run exists (without ``resume``), or was made with
@@ -263,8 +351,8 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
     state: dict[str, Any] | None = None
     losses: list[float] = []
     epoch_seconds: list[float] = []  # wall time of each epoch (timing, not part of the run)
-    if (out / RUN_FILE).exists():
-        info = json.loads((out / RUN_FILE).read_text())
+    info = read_run_info(out)
+    if info is not None:
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
         if info.get("epochs_done") == config.epochs and same:
             return RunResult(
@@ -277,7 +365,9 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
             )
         if not same:
             raise TrainingError(
-                f"{out} was trained with another recipe or on other data; cannot resume it"
+                f"{out} was trained with another recipe or on other data "
+                f"({describe_difference(info, config.recipe(), fp)}); cannot resume it: "
+                "train it with its own settings, or into another --runs"
             )
         state = load_checkpoint(out / CHECKPOINT_FILE)
         losses = list(info["losses"])
@@ -327,6 +417,10 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
             "threads": threads,
             "device": device.type,
         }
+        if on_estimate is not None and start_epoch < config.epochs:
+            per_step = time_steps(model, config.lr, x, y, config.batch_size, bf16=bf16, aug=aug)
+            steps = -(-n // config.batch_size) * (config.epochs - start_epoch)
+            on_estimate(Estimate(config.fold, config.epochs - start_epoch, n, per_step * steps))
         t0 = time.perf_counter()
         model.train()
         for epoch in range(start_epoch, config.epochs):
@@ -344,6 +438,50 @@ def train(config: TrainConfig, *, show_progress: bool = False) -> RunResult:
         return RunResult(
             out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
         )
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """How long a run's epochs left will take, from a few timed steps."""
+
+    fold: int
+    epochs: int
+    windows: int
+    seconds: float
+
+
+def time_steps(
+    model: Any,
+    lr: float,
+    x: Any,
+    y: Any,
+    batch_size: int,
+    *,
+    bf16: bool = False,
+    aug: Augmenter | None = None,
+    warmup: int = 3,
+    steps: int = 12,
+) -> float:
+    """Seconds per optimisation step, timed on a copy of ``model`` with its own
+    optimizer and generator: the real run's weights, optimizer and draws are untouched."""
+    import copy
+
+    import torch
+
+    twin = copy.deepcopy(model)
+    twin.train()
+    opt = make_optimizer(twin, lr)
+    k = min(len(y), batch_size * (warmup + steps))
+    perm = torch.arange(k)
+    gen = torch.Generator().manual_seed(0)
+    plan = (aug, aug.plan(len(y), gen)) if aug is not None else None
+    run_epoch(twin, opt, x, y, perm[: batch_size * warmup], batch_size, bf16=bf16, augment=plan)
+    timed = perm[batch_size * warmup :]
+    if len(timed) == 0:
+        timed = perm
+    t = time.perf_counter()
+    run_epoch(twin, opt, x, y, timed, batch_size, bf16=bf16, augment=plan)
+    return (time.perf_counter() - t) / -(-len(timed) // batch_size)
 
 
 def make_optimizer(model: Any, lr: float) -> Any:

@@ -26,9 +26,12 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from thermal_odometry_cli.errors import ThermalOdometryError
+
+if TYPE_CHECKING:
+    from thermal_odometry_cli.training.fit import Estimate
 
 
 class SweepError(ThermalOdometryError):
@@ -60,16 +63,29 @@ def parse_range(text: str, lo: int, hi: int, what: str) -> list[int]:
     Example:
         >>> parse_range("2-4", 1, 10, "--nf"), parse_range("1,3", 1, 4, "--nr")
         ([2, 3, 4], [1, 3])
+
+    Raises:
+        SweepError: unreadable, empty, reversed (``7-2``), repeated (``1,1``) or
+            outside lo..hi.
     """
     try:
         if "-" in text:
             a, b = (int(v) for v in text.split("-", 1))
+            if a > b:
+                raise SweepError(f"{what} {text!r} runs backwards: write it low to high, {b}-{a}")
             values = list(range(a, b + 1))
         else:
             values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise SweepError(f"cannot read {what} {text!r}: use A-B, N or a list") from None
-    if not values or any(not lo <= v <= hi for v in values):
+    if not values:
+        raise SweepError(f"{what} {text!r} names no value: use A-B, N or a list")
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        twice = ", ".join(map(str, repeated))
+        raise SweepError(f"{what} {text!r} names {twice} more than once: each value once")
+    outside = [v for v in values if not lo <= v <= hi]
+    if outside:
         raise SweepError(f"{what} must be within {lo}..{hi}, got {text!r}")
     return values
 
@@ -129,11 +145,11 @@ class Run(NamedTuple):
 Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
 
 
-def _one(run: Run) -> Result:
+def _one(run: Run, on_estimate: Callable[[Estimate], None] | None = None) -> Result:
     """Train one run: with all cores alone, or with one thread beside other workers."""
     from thermal_odometry_cli.training.fit import TrainConfig, train
 
-    r = train(TrainConfig(**run._asdict(), resume=True))
+    r = train(TrainConfig(**run._asdict(), resume=True), on_estimate=on_estimate)
     return run.nf, run.nr, run.fold, r.skipped, r.seconds
 
 
@@ -142,6 +158,7 @@ def run_sweep(
     *,
     show_progress: bool = False,
     on_run: Callable[[RunDone], None] | None = None,
+    on_estimate: Callable[[float, int], None] | None = None,
 ) -> list[tuple[int, int, int]]:
     """Train every run of the grid not yet finished; return the grid.
 
@@ -149,6 +166,10 @@ def run_sweep(
         config: The sweep.
         show_progress: A bar over the runs, with the time left.
         on_run: Called after each run (finished now or before) with a :class:`RunDone`.
+        on_estimate: Called once, before the first run that trains starts its
+            epochs, with that run's estimated seconds (a few timed steps) and how
+            many runs are left, it included (one run at a time on the local
+            backend only: parallel runs and Ray tasks time themselves elsewhere).
 
     Raises:
         SweepError: Ray asked for and not installed, or a run failed (its error named).
@@ -201,8 +222,15 @@ def run_sweep(
         if on_ray:
             _run_on_ray(config, work, done)
         elif config.jobs <= 1:
-            for run in work:
-                done(_one(run), 1)
+            for i, run in enumerate(work):
+                hook = None
+                if on_estimate is not None and not trained:
+
+                    def hook(e: Estimate, left: int = len(work) - i) -> None:
+                        assert on_estimate is not None
+                        on_estimate(e.seconds, left)
+
+                done(_one(run, hook), 1)
         else:
             _run_in_processes(config.jobs, work, done)
     finally:
