@@ -218,8 +218,8 @@ def train(
     package version. Needs folds (`todo split`). --augment adds physically
     valid augmentation, which is not the paper's recipe. Before each run's
     first epoch a line says how long it will take (timed on a few steps):
-    on 2 laptop cores the paper's recipe on one fold of the simulated paper
-    preset takes about 20 min (docs/benchmarks.md).
+    on 2 idle cores the paper's recipe takes about 2.2 min per fold of the
+    simulated paper preset, 13-14 min for all 6 (docs/benchmarks.md).
 
     \b
     Examples:
@@ -288,6 +288,10 @@ def train(
     if as_json:
         echo_json({"nf": nf, "nr": nr, "data": str(data), "runs": done})
 
+
+# `todo demo` at its default 20 epochs on 2 idle cores (median of 3: 23.0 s on
+# 2026-12-15 at commit 3f1ea7c; docs/benchmarks.md); about half of it is training
+DEMO_SECONDS = 25
 
 BASELINE_KEYS = (
     "model",
@@ -470,8 +474,9 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     """Simulate a small dataset, validate, split, train fold 1, evaluate, print the tables.
 
     Everything runs on the simulated rig (the `demo` preset: 9 acquisitions of
-    1,200 frames), in a few minutes on 2 cores. The numbers describe the
-    simulator, not a real camera.
+    1,200 frames). About 25 s on 2 idle cores at the default 20 epochs
+    (measured: 23 s; docs/benchmarks.md); several times that while other work
+    shares the cores. The numbers describe the simulator, not a real camera.
 
     \b
     Examples:
@@ -489,6 +494,11 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
 
     show = not is_quiet(ctx, quiet)
     t0 = time.perf_counter()
+    click.echo(
+        f"todo demo: simulate, validate, split, train fold 1 ({epochs} epochs), evaluate; "
+        f"about {DEMO_SECONDS * (1 + epochs / 20) / 2:.0f} s on 2 idle cores, longer while "
+        "other work shares them"
+    )
     if not (data / MANIFEST_FILE).exists():
         click.echo(
             f"1/5 simulating the demo preset into {data} (simulated data, not a real camera)"
