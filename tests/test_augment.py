@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import torch
 
+from thermal_odometry_cli.model.checkpoint import RUN_FILE
 from thermal_odometry_cli.sim.scene import World, build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams, subpage_mask
 from thermal_odometry_cli.training.augment import Augmenter, mirror_dims
-from thermal_odometry_cli.training.fit import RUN_FILE, TrainConfig, train
+from thermal_odometry_cli.training.fit import TrainConfig, train
 
 FPS = 8.0
 

@@ -11,13 +11,8 @@ import torch
 from click.testing import CliRunner, Result
 
 from thermal_odometry_cli.cli import cli
-from thermal_odometry_cli.training.fit import (
-    CHECKPOINT_FILE,
-    Estimate,
-    TrainConfig,
-    load_checkpoint,
-    train,
-)
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_checkpoint
+from thermal_odometry_cli.training.fit import Estimate, TrainConfig, train
 
 
 def todo(*argv: str) -> Result:
@@ -66,7 +61,7 @@ def test_eval_refuses_an_unknown_fold_and_fold_all_with_one_run(
 ) -> None:
     data = ("--data", str(tiny_with_folds), "--runs", str(trained))
     r = todo("eval", "--fold", "99", *data)
-    assert r.exit_code == 1
+    assert r.exit_code == 2  # a usage error, like --fold 0
     assert "Error: there is no fold 99; the dataset has folds 1..3" in r.output
     assert todo("eval", "--fold", "x", *data).exit_code == 2
     r = todo("eval", "--fold", "all", "--run", str(trained / "nf3-nr1" / "fold-1"), *data)

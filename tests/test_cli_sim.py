@@ -89,8 +89,9 @@ def test_view_explains_mistakes(sim_dir: Path) -> None:
     runner = CliRunner()
     data = str(sim_dir / "tiny")
     result = runner.invoke(cli, ["view", "kitchen-09", "--data", data, "--out", "x.png"])
-    assert result.exit_code == 1 and "no acquisition 'kitchen-09'" in result.output
+    assert result.exit_code == 2 and "no acquisition 'kitchen-09'" in result.output
     result = runner.invoke(cli, ["view", "kitchen-01", "--data", data, "--out", "x.jpg"])
+    assert result.exit_code == 2  # a usage error, like click's own
     assert result.output == "Error: --out must end in .gif or .png, got 'x.jpg'\n"
     result = runner.invoke(cli, ["view", "kitchen-01", "--data", data, "--start", "5000"])
     assert result.output == "Error: kitchen-01 has 480 frames; --start 5000 is past the end\n"

@@ -16,14 +16,13 @@ import torch
 from click.testing import CliRunner
 
 from thermal_odometry_cli.cli import cli
-from thermal_odometry_cli.training.fit import (
+from thermal_odometry_cli.model.checkpoint import (
     CHECKPOINT_FILE,
     RUN_FILE,
-    TrainConfig,
     TrainingError,
     load_checkpoint,
-    train,
 )
+from thermal_odometry_cli.training.fit import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -80,8 +79,13 @@ def test_every_command_on_read_only_folders_ends_in_one_error_line(
         if argv[0] in READS_ONLY or (argv[0] == "train" and str(rw) in name):
             assert code == 0, f"todo {name}: {output}"
             continue
+        if argv[0] == "eval" and "--plots" not in argv:  # a read-only run: metrics, no plots
+            assert code == 0, f"todo {name}: {output}"
+            assert "warning: no plots: cannot write" in output and "--plots DIR" in output
+            continue
         lines = [line for line in output.splitlines() if line.strip()]
-        assert code == 1, f"todo {name} exited {code}: {output}"
+        usage = argv[0] == "view" and "nodir" in name  # a missing folder in --out: exit 2
+        assert code == (2 if usage else 1), f"todo {name} exited {code}: {output}"
         assert lines[-1].startswith("Error: "), f"todo {name}: {output}"
         assert str(ro) in lines[-1] or str(ds) in lines[-1] or "nodir" in lines[-1], lines[-1]
     by_name = {" ".join(r["argv"][:2]): r for r in results}
@@ -197,3 +201,104 @@ def test_eval_warns_when_the_run_was_trained_on_other_data(
     assert moved.exit_code == 0, moved.output
     assert json.loads(moved.stdout)["trained_on_this_data"] is False
     assert "warning: " in moved.stderr and "trained on other data" in moved.stderr
+
+
+def test_a_checkpoint_that_does_not_fit_the_cnn_is_one_error_line(
+    checkpoint: Path, tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    ckpt = torch.load(checkpoint, weights_only=True)
+    cases = {
+        "nf5.pt": ({**ckpt, "nf": 5}, "weights do not fit the CNN at Nf=5"),
+        "nr0.pt": ({**ckpt, "nr": 0}, "impossible settings (nr 0)"),
+        "nf-text.pt": ({**ckpt, "nf": "three"}, "impossible settings (nf 'three')"),
+        "v99.pt": ({**ckpt, "version": 99}, "format version 99; this todo reads versions up to 1"),
+    }
+    weights = dict(ckpt["model"])
+    weights.pop(next(iter(weights)))
+    cases["missing.pt"] = ({**ckpt, "model": weights}, "weights do not fit the CNN at Nf=3")
+    for name, (obj, message) in cases.items():
+        torch.save(obj, tmp_path / name)
+        argv = ["eval", "--data", str(tiny_with_folds), "--fold", "1"]
+        r = CliRunner().invoke(cli, [*argv, "--checkpoint", str(tmp_path / name)])
+        assert r.exit_code == 1, (name, r.output)
+        assert r.exception is None or isinstance(r.exception, SystemExit), name
+        lines = r.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0], lines
+
+
+def test_a_run_missing_its_checkpoint_or_its_run_file_is_not_trained_over(
+    tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    cfg = TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, threads=1)
+    run = train(cfg).run_dir
+    saved = (run / CHECKPOINT_FILE).read_bytes()
+    (run / CHECKPOINT_FILE).unlink()
+    with pytest.raises(TrainingError, match=r"checkpoint.pt is missing: the run cannot be used"):
+        train(cfg)
+    (run / CHECKPOINT_FILE).write_bytes(saved)
+    (run / RUN_FILE).unlink()
+    with pytest.raises(TrainingError, match=r"holds a checkpoint.pt but no run.json"):
+        train(cfg)
+    assert (run / CHECKPOINT_FILE).read_bytes() == saved
+
+
+def test_training_that_diverges_stops_with_the_reason(
+    tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    argv = ["train", "--data", str(tiny_with_folds), "--runs", str(tmp_path), "--fold", "1"]
+    r = CliRunner().invoke(cli, [*argv, "--epochs", "3", "--lr", "1e30", "--threads", "1", "-q"])
+    assert r.exit_code == 1
+    assert "the loss became nan in epoch" in r.output and "lower --lr" in r.output
+
+
+def test_json_output_is_strict_json() -> None:
+    from thermal_odometry_cli.cli.common import echo_json
+
+    runner = CliRunner()
+    import click
+
+    @click.command()
+    def show() -> None:
+        echo_json({"rmse": float("nan"), "rows": [1.0, float("inf")], "ok": 2.5})
+
+    out = runner.invoke(show).output
+    assert json.loads(out) == {"rmse": None, "rows": [1.0, None], "ok": 2.5}
+    assert "NaN" not in out and "Infinity" not in out
+
+
+def test_eval_fold_all_names_the_folds_without_a_run(
+    checkpoint: Path, tiny_with_folds: Path
+) -> None:
+    runs = checkpoint.parent.parent.parent  # fold 1 only is trained there
+    argv = ["eval", "--fold", "all", "--data", str(tiny_with_folds)]
+    r = CliRunner().invoke(cli, [*argv, "--runs", str(runs)])
+    assert r.exit_code == 1
+    assert "no run for fold(s) 2, 3 in" in r.output and "1 of 3 folds have a run" in r.output
+    r = CliRunner().invoke(cli, [*argv, "--runs", str(runs / "runz")])
+    assert r.exit_code == 1 and "runz does not exist" in r.output
+
+
+def test_view_out_under_a_file_says_it_is_a_file(tiny_with_folds: Path, tmp_path: Path) -> None:
+    f = tmp_path / "notes"
+    f.write_text("x")
+    argv = ["view", "garden-01", "--data", str(tiny_with_folds), "--out", str(f / "x.gif")]
+    r = CliRunner().invoke(cli, argv)
+    assert r.exit_code == 2 and "is a file, not a folder" in r.output
+
+
+def test_ctrl_c_in_train_says_what_is_kept_and_how_to_go_on(
+    tiny_with_folds: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import thermal_odometry_cli.training.fit as fit
+
+    def interrupted(*args: Any, **kw: Any) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fit, "_save", interrupted)
+    argv = ["train", "--data", str(tiny_with_folds), "--runs", str(tmp_path), "--fold", "1", "-q"]
+    r = CliRunner().invoke(cli, [*argv, "--epochs", "1", "--threads", "1"])
+    assert r.exit_code == 130
+    assert r.stderr == (
+        "Interrupted; each run keeps its last finished epoch: the same command with --resume "
+        "continues.\n"
+    )

@@ -21,18 +21,16 @@ from thermal_odometry_cli.dataset.windows import downsample, make_windows, windo
 from thermal_odometry_cli.errors import DatasetError
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
 from thermal_odometry_cli.evaluation.metrics import heading_errors, window_heading_errors
+from thermal_odometry_cli.model.checkpoint import (
+    CHECKPOINT_FILE,
+    RUN_FILE,
+    TrainingError,
+    load_checkpoint,
+)
 from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, count_parameters, input_shape
 from thermal_odometry_cli.model.loss import berhu
 from thermal_odometry_cli.training import fit
-from thermal_odometry_cli.training.fit import (
-    CHECKPOINT_FILE,
-    RUN_FILE,
-    TrainConfig,
-    TrainingError,
-    denormals_flushed,
-    load_checkpoint,
-    train,
-)
+from thermal_odometry_cli.training.fit import TrainConfig, denormals_flushed, train
 
 # --- folds ------------------------------------------------------------------
 
@@ -173,10 +171,10 @@ def test_short_training_learns_and_beats_predicting_zero(tiny: Path, tmp_path: P
     r = train(config)
     assert r.losses[-1] < r.losses[0]
     result = evaluate_model(tiny, 1, r.run_dir / CHECKPOINT_FILE)
-    y = np.array(result["_plot"]["y"])
+    y = np.asarray(result.y, np.float64)
     zero_rmse = float(np.sqrt(np.mean(y**2)))
-    assert result["rmse"] < zero_rmse
-    assert result["params"] == 381_393 and result["fold"] == 1
+    assert result.rmse < zero_rmse
+    assert result.params == 381_393 and result.fold == 1
     info = json.loads((r.run_dir / RUN_FILE).read_text())
     assert info["epochs_done"] == 4 and len(info["losses"]) == len(info["epoch_seconds"]) == 4
     assert info["test_acquisitions"] == ["garden-01"]
@@ -274,7 +272,7 @@ def test_training_on_cuda_matches_the_cpu_within_tolerance(tiny: Path, tmp_path:
     assert gpu.losses == pytest.approx(cpu.losses, rel=1e-3)
     a = evaluate_model(tiny, 1, cpu.run_dir / CHECKPOINT_FILE)
     b = evaluate_model(tiny, 1, gpu.run_dir / CHECKPOINT_FILE)
-    assert b["rmse"] == pytest.approx(a["rmse"], rel=1e-2)
+    assert b.rmse == pytest.approx(a.rmse, rel=1e-2)
 
 
 def test_bf16_is_its_own_recipe_and_fp32_runs_stay_the_same_run(tiny: Path, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from click.testing import CliRunner
 
 from tests.factories import write_dataset
 from thermal_odometry_cli.cli import cli
+from thermal_odometry_cli.evaluation.result import EvalResult
 from thermal_odometry_cli.release.config import ReleaseConfig
 
 # the template's questions, in its order (recorded data: consent is asked)
@@ -123,7 +124,9 @@ def test_release_of_the_untouched_template_warns_about_each_unanswered_field(
 
 def test_answered_fields_give_no_warning_and_quiet_prints_none(runner: CliRunner) -> None:
     answers = {f: "an answer" for f in UNANSWERED_FIELDS if f != "authors"}
-    toml = 'authors = ["Doe, Jane"]\n' + "".join(f'{k} = "{v}"\n' for k, v in answers.items())
+    toml = 'authors = ["Doe, Jane"]\nlicense = "CC-BY-4.0"\n' + "".join(
+        f'{k} = "{v}"\n' for k, v in answers.items()
+    )
     Path("release.toml").write_text(toml)
     result = runner.invoke(cli, ["release", "--version", "1.0.0"])
     assert (result.exit_code, result.stderr) == (0, "")
@@ -189,7 +192,7 @@ def test_an_invalid_dataset_error_quotes_the_validate_command(runner: CliRunner)
 def test_view_without_an_acquisition_id_says_what_to_give(runner: CliRunner, name: str) -> None:
     result = runner.invoke(cli, ["view", name])
     assert (result.exit_code, result.output) == (
-        1,
+        2,
         "Error: give an acquisition id, e.g. garden-01; `todo info --data data` lists them\n",
     )
 
@@ -202,7 +205,7 @@ def test_view_of_an_unknown_acquisition_lists_some_and_guesses(
     runner = CliRunner()
     result = runner.invoke(cli, ["view", "kitchen-01", "--data", "many"])
     assert (result.exit_code, result.output) == (
-        1,
+        2,
         "Error: no acquisition 'kitchen-01' in many (it has lab-01, garden-01, garden-02, "
         "garden-03, garden-04, garden-05 and 2 more); `todo info --data many` lists them\n",
     )
@@ -215,8 +218,8 @@ def test_view_of_an_unknown_acquisition_lists_some_and_guesses(
 def test_view_refuses_an_out_in_a_missing_folder_or_of_another_type(runner: CliRunner) -> None:
     result = runner.invoke(cli, ["view", "garden-01", "--out", "no such/g.gif"])
     assert (result.exit_code, result.output) == (
-        1,
-        "Error: cannot write no such/g.gif: folder 'no such' does not exist; create it or pick "
+        2,
+        "Error: cannot write no such/g.gif: 'no such' does not exist; create the folder or pick "
         "another --out\n",
     )
     assert not Path("no such").exists()
@@ -255,17 +258,27 @@ def test_the_gif_colour_bar_and_its_label_lie_inside_the_frame() -> None:
 BLUE, ORANGE = (31, 119, 180), (255, 127, 14)  # matplotlib's tab:blue and tab:orange
 
 
-def _result(model: str, rmse: float, y: np.ndarray, pred: np.ndarray) -> dict[str, Any]:
+def _result(model: str, rmse: float, y: np.ndarray, pred: np.ndarray) -> EvalResult:
     speeds = sorted({abs(float(v)) for v in y})
-    return {
-        "fold": 2,
-        "nf": 3,
-        "nr": 1,
-        "model": model,
-        "rmse": rmse,
-        "per_speed": [{"speed": s, "rmse": rmse * s / 100} for s in speeds],
-        "_plot": {"y": y.tolist(), "pred": pred.tolist()},
-    }
+    return EvalResult(
+        fold=2,
+        test_acquisitions=("garden-02",),
+        nf=3,
+        nr=1,
+        params=0,
+        model=model,
+        n_windows=len(y),
+        mse=rmse**2,
+        rmse=rmse,
+        mae=rmse,
+        mse_normalized=rmse**2 / 200**2,
+        rmse_px=0.0,
+        rmse_mean_predictor=0.0,
+        per_speed=tuple({"speed": s, "rmse": rmse * s / 100} for s in speeds),
+        heading_rmse_deg={},
+        y=y,
+        pred=pred,
+    )
 
 
 def _colours(png: Path) -> set[tuple[int, int, int]]:
@@ -312,9 +325,10 @@ def test_eval_plots_show_the_baseline_beside_the_cnn_with_a_legend(
 
 def test_todo_eval_draws_the_baseline_into_its_plots(tiny_with_folds: Path, tmp_path: Path) -> None:
     from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
-    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig, train
+    from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE
+    from thermal_odometry_cli.training.fit import TrainConfig, train
 
     r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, threads=1))
     cnn, base = evaluate_with_baseline(tiny_with_folds, 1, r.run_dir / CHECKPOINT_FILE, tmp_path)
-    assert "_plot" not in cnn and "_plot" not in base
+    assert "_plot" not in cnn.to_dict() and "_plot" not in base.to_dict()
     assert {BLUE, ORANGE} <= _colours(tmp_path / "eval-fold-1-error-by-speed.png")

@@ -37,7 +37,11 @@ def run(root: Path, rig: EmulatedRig, frames: int = 480, **kw: object) -> object
 
 
 def test_record_gives_the_frames_todo_simulate_gives(tmp_path: Path) -> None:
-    with EmulatedRig(RigWorld("garden", 0, 1), speedup=5) as rig:
+    # At 2x real time a frame period is 62.5 ms. At 5x (25 ms) a host that is late by
+    # half a period (12.5 ms) for several frames in a row, as a loaded 2-core machine
+    # is about 1 run in 10, cannot be told from a dropped frame; at 1x (the real rig)
+    # it would need 62 ms. The tests below record at 4x to 8x, without this exact check.
+    with EmulatedRig(RigWorld("garden", 0, 1), speedup=2) as rig:
         result = run(tmp_path / "rec", rig)
     assert validate_dataset(tmp_path / "rec").errors == []
     rec = load_frames(tmp_path / "rec", pixels="raw")

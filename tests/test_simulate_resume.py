@@ -18,10 +18,11 @@ import pytest
 from click.testing import CliRunner
 
 from thermal_odometry_cli.cli import cli
+from thermal_odometry_cli.dataset.files import unlock_acquisition as release_lock
 from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.validate import validate_dataset
-from thermal_odometry_cli.dataset.writer import AcquisitionWriter, release_lock
+from thermal_odometry_cli.dataset.writer import AcquisitionWriter
 from thermal_odometry_cli.sim import presets
 from thermal_odometry_cli.sim.presets import (
     SimulateConfig,

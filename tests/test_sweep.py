@@ -11,16 +11,14 @@ import pytest
 import torch
 
 from thermal_odometry_cli.evaluation.evaluate import evaluate_model
-from thermal_odometry_cli.training.fit import (
+from thermal_odometry_cli.model.checkpoint import (
     CHECKPOINT_FILE,
     RUN_FILE,
-    TrainConfig,
     TrainingError,
     load_checkpoint,
     run_dir,
-    train,
 )
-from thermal_odometry_cli.training.sweep import (
+from thermal_odometry_cli.sweep import (
     RunDone,
     SweepConfig,
     SweepError,
@@ -29,6 +27,7 @@ from thermal_odometry_cli.training.sweep import (
     run_sweep,
     write_results,
 )
+from thermal_odometry_cli.training.fit import TrainConfig, train
 
 
 @pytest.fixture
@@ -160,7 +159,7 @@ def test_results_are_recomputed_from_the_run_directories(tiny: Path, tmp_path: P
     for row in table:
         k, nf, nr = int(row["fold"]), int(row["nf"]), int(row["nr"])
         direct = evaluate_model(tiny, k, run_dir(config.runs, nf, nr, k) / CHECKPOINT_FILE)
-        assert float(row["mse"]) == pytest.approx(direct["mse"])
+        assert float(row["mse"]) == pytest.approx(direct.mse)
     md = written[1].read_text()
     assert md.splitlines()[2].startswith("| 3 | 1 | 2 |")
 

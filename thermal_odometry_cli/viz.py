@@ -15,7 +15,7 @@ import numpy as np
 
 from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import NO_SEGMENT, Manifest
-from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.errors import ThermalOdometryError, UsageError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -25,6 +25,10 @@ if TYPE_CHECKING:
 
 class ViewError(ThermalOdometryError):
     """The picture cannot be made as asked."""
+
+
+class ViewRequestError(ViewError, UsageError):
+    """An acquisition id or an ``--out`` that cannot be drawn as asked (exit 2)."""
 
 
 @dataclass(frozen=True)
@@ -41,13 +45,14 @@ def _check_request(root: Path, acquisition_id: str, out: Path) -> None:
     """Refuse, before reading any frame, what cannot be drawn as asked."""
     info = f"`todo info --data {shlex.quote(str(root))}` lists them"
     if not acquisition_id.strip():
-        raise ViewError(f"give an acquisition id, e.g. garden-01; {info}")
+        raise ViewRequestError(f"give an acquisition id, e.g. garden-01; {info}")
     if out.suffix.lower() not in (".gif", ".png"):
-        raise ViewError(f"--out must end in .gif or .png, got {out.name!r}")
+        raise ViewRequestError(f"--out must end in .gif or .png, got {out.name!r}")
     folder = out.parent
     if not folder.is_dir():
-        raise ViewError(
-            f"cannot write {out}: folder {shlex.quote(str(folder))} does not exist; create it or "
+        what = "is a file, not a folder" if folder.exists() else "does not exist"
+        raise ViewRequestError(
+            f"cannot write {out}: {shlex.quote(str(folder))} {what}; create the folder or "
             "pick another --out"
         )
     ids = [a.id for a in Manifest.read(root).acquisitions]
@@ -58,7 +63,7 @@ def _check_request(root: Path, acquisition_id: str, out: Path) -> None:
             known += f" and {len(ids) - 6} more"
         if close:
             known = f"did you mean {close[0]}? {known}"
-        raise ViewError(f"no acquisition {acquisition_id!r} in {root} ({known}); {info}")
+        raise ViewRequestError(f"no acquisition {acquisition_id!r} in {root} ({known}); {info}")
 
 
 def _gif_figure(first: np.ndarray, vmin: float, vmax: float) -> tuple[Figure, AxesImage, Text]:
@@ -112,11 +117,13 @@ def view_acquisition(
     _check_request(root, acquisition_id, out)
     suffix = out.suffix.lower()
     if frames < 1 or start < 0:
-        raise ViewError("--frames must be >= 1 and --start >= 0")
+        raise ViewRequestError("--frames must be >= 1 and --start >= 0")
     data = load_frames(root, acquisitions=[acquisition_id], pixels="celsius")
     assert data.pixels is not None
     if start >= len(data):
-        raise ViewError(f"{acquisition_id} has {len(data)} frames; --start {start} is past the end")
+        raise ViewRequestError(
+            f"{acquisition_id} has {len(data)} frames; --start {start} is past the end"
+        )
     sel = slice(start, min(start + frames, len(data)))
     pix = data.pixels[sel]
     vmin, vmax = (float(v) for v in np.percentile(pix, [1, 99]))

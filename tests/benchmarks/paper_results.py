@@ -21,8 +21,9 @@ from pathlib import Path
 from thermal_odometry_cli.dataset.schema import MANIFEST_FILE
 from thermal_odometry_cli.dataset.split import write_folds
 from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE
 from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
-from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig, train
+from thermal_odometry_cli.training.fit import TrainConfig, train
 
 
 def main() -> None:
@@ -60,15 +61,15 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for k, test, c, b in rows:
         print(
-            f"| {k} | {test} | {c['n_windows']} | {c['rmse']:.2f} | {c['mse_normalized']:.5f} | "
-            f"{b['rmse']:.2f} | {b['mse_normalized']:.5f} |"
+            f"| {k} | {test} | {c.n_windows} | {c.rmse:.2f} | {c.mse_normalized:.5f} | "
+            f"{b.rmse:.2f} | {b.mse_normalized:.5f} |"
         )
     med = statistics.median
     print(
-        f"| median | | | {med(c['rmse'] for *_, c, _ in rows):.2f} | "
-        f"{med(c['mse_normalized'] for *_, c, _ in rows):.5f} | "
-        f"{med(b['rmse'] for *_, b in rows):.2f} | "
-        f"{med(b['mse_normalized'] for *_, b in rows):.5f} |"
+        f"| median | | | {med(c.rmse for *_, c, _ in rows):.2f} | "
+        f"{med(c.mse_normalized for *_, c, _ in rows):.5f} | "
+        f"{med(b.rmse for *_, b in rows):.2f} | "
+        f"{med(b.mse_normalized for *_, b in rows):.5f} |"
     )
 
 

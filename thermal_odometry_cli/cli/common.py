@@ -14,6 +14,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any, TypeVar
 
 import click
 
-from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.errors import ThermalOdometryError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -34,6 +35,8 @@ class TodoGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except UsageError as e:  # a value the user gave: exit 2, like click's own
+            raise click.UsageError(str(e)) from e
         except ThermalOdometryError as e:
             raise click.ClickException(str(e)) from e
         except OSError as e:
@@ -42,8 +45,19 @@ class TodoGroup(click.Group):
             logging.getLogger("thermal_odometry_cli").debug("OSError", exc_info=True)
             raise click.ClickException(describe_os_error(e)) from e
         except KeyboardInterrupt:
-            click.echo("Interrupted.", err=True)
+            hint = _INTERRUPT_HINTS.get(ctx.invoked_subcommand or "")
+            click.echo(f"Interrupted; {hint}." if hint else "Interrupted.", err=True)
             sys.exit(EXIT_INTERRUPTED)
+
+
+# what Ctrl-C leaves behind, and how to go on, for the commands that keep work
+_INTERRUPT_HINTS = {
+    "train": "each run keeps its last finished epoch: the same command with --resume continues",
+    "sweep": "finished runs are kept and the interrupted one resumes: run the same command again",
+    "record": "the frames recorded are kept and the acquisition validates: the same command "
+    "with --resume continues it",
+    "demo": "run it again to go on (the dataset is reused, and the training resumes)",
+}
 
 
 _OS_HINTS = {
@@ -63,7 +77,8 @@ def describe_os_error(e: OSError) -> str:
 
     Example: ``OSError(errno.EROFS, "Read-only file system", "data/x")`` reads
     "cannot write data/x: it is on a read-only file system; write somewhere
-    else (--data, --runs, --out or --plots) or make it writable".
+    else (the command's --data, --runs, --out, --plots or --config) or make it
+    writable".
     """
     what = _OS_HINTS.get(e.errno or 0, e.strerror or str(e))
     name = e.filename if e.filename is not None else None
@@ -72,7 +87,8 @@ def describe_os_error(e: OSError) -> str:
         fix = (
             "free some space or write elsewhere"
             if full
-            else "write somewhere else (--data, --runs, --out or --plots) or make it writable"
+            else "write somewhere else (the command's --data, --runs, --out, --plots or --config) "
+            "or make it writable"
         )
         verb = "write" if full or e.errno == errno.EROFS else "use"
         return f"cannot {verb} {name}: {what}; {fix}" if name else f"{what}; {fix}"
@@ -136,9 +152,20 @@ def quiet_option(f: F) -> F:
     )(f)
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with every NaN and infinity as None: JSON has neither."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def echo_json(obj: Any) -> None:
-    """Print ``obj`` as one JSON document on stdout."""
-    click.echo(json.dumps(obj, indent=2, sort_keys=False))
+    """Print ``obj`` as one strict JSON document on stdout (NaN and infinity as null)."""
+    click.echo(json.dumps(_finite(obj), indent=2, sort_keys=False, allow_nan=False))
 
 
 def lens_option(f: F) -> F:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shlex
-import time
 from pathlib import Path
 from typing import Any
 
@@ -29,22 +27,38 @@ def fold_option(f: Any) -> Any:
     )(f)
 
 
-def _nf_at_least_2(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
-    if value is not None and value < 2:
+class WindowFrames(click.types.IntParamType):
+    """``--nf``: frames per window, 2..10; 1 is refused with the reason."""
+
+    name = "2..10"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
         from thermal_odometry_cli.training.fit import NF_MIN_REASON
 
-        raise click.BadParameter(NF_MIN_REASON.removeprefix("--nf "))
-    return value
+        try:
+            n = int(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a whole number of frames.", param, ctx)
+        if n < 2:
+            self.fail(NF_MIN_REASON.removeprefix("--nf "), param, ctx)
+        if n > 10:
+            self.fail(f"{n} frames is more than the 10 a window can hold.", param, ctx)
+        return n
+
+
+NF = WindowFrames()
 
 
 def _range(text: str, lo: int, hi: int, name: str) -> tuple[int, ...]:
     """A range option (``2-7``, ``3``, ``1,2``) read by the sweep, as a usage error."""
-    from thermal_odometry_cli.training.sweep import SweepError, parse_range
+    from thermal_odometry_cli.sweep import SweepError, parse_range
 
     try:
         values = parse_range(text, 1 if name == "--nf" else lo, hi, name)
-        if name == "--nf":
-            _nf_at_least_2(click.get_current_context(), click.Option(["--nf"]), min(values))
+        if name == "--nf" and min(values) < 2:
+            from thermal_odometry_cli.training.fit import NF_MIN_REASON
+
+            raise click.BadParameter(NF_MIN_REASON.removeprefix("--nf "), param_hint="'--nf'")
         return tuple(values)
     except SweepError as e:
         raise click.BadParameter(str(e).removeprefix(f"{name} "), param_hint=f"'{name}'") from None
@@ -162,10 +176,9 @@ def _folds(data: Path, fold: str) -> list[int]:
 @click.command()
 @click.option(
     "--nf",
-    type=click.IntRange(1, 10),
+    type=NF,
     default=3,
     show_default=True,
-    callback=_nf_at_least_2,
     help="Frames per window (2..10).",
 )
 @click.option(
@@ -263,19 +276,7 @@ def train(
             resume=resume,
         )
         r = run_train(config, show_progress=show, on_estimate=estimate)
-        done.append(
-            {
-                "fold": k,
-                "run_dir": str(r.run_dir),
-                "skipped": r.skipped,
-                "epochs": r.epochs_done,
-                "windows": r.n_windows,
-                "params": r.params,
-                "loss_first": r.losses[0],
-                "loss_last": r.losses[-1],
-                "seconds": None if r.skipped else round(r.seconds, 3),
-            }
-        )
+        done.append(r.to_dict())
         if as_json:
             continue
         if r.skipped:
@@ -289,22 +290,6 @@ def train(
         echo_json({"nf": nf, "nr": nr, "data": str(data), "runs": done})
 
 
-# `todo demo` at its default 20 epochs on 2 idle cores (median of 3: 23.0 s on
-# 2026-12-15 at commit 3f1ea7c; docs/benchmarks.md); about half of it is training
-DEMO_SECONDS = 25
-
-BASELINE_KEYS = (
-    "model",
-    "n_windows",
-    "mse",
-    "rmse",
-    "mae",
-    "mse_normalized",
-    "rmse_px",
-    "heading_rmse_deg",
-)
-
-
 @click.command(name="eval")
 @click.option(
     "--fold",
@@ -315,9 +300,8 @@ BASELINE_KEYS = (
 )
 @click.option(
     "--nf",
-    type=click.IntRange(1, 10),
+    type=NF,
     default=None,
-    callback=_nf_at_least_2,
     help="With --nr: the run trained at Nf, Nr (default 3, 1).",
 )
 @click.option("--nr", type=click.IntRange(1, 4), default=None)
@@ -371,10 +355,10 @@ def evaluate(
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
     """
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
-    from thermal_odometry_cli.evaluation.folds import format_folds, summarize_folds
-    from thermal_odometry_cli.evaluation.report import format_result
-    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline, write_plots
+    from thermal_odometry_cli.evaluation.folds import evaluate_folds, format_summary
+    from thermal_odometry_cli.evaluation.report import format_with_baseline
+    from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, run_dir
 
     chosen = [o for o in (run, checkpoint) if o is not None]
     if len(chosen) > 1 or (chosen and (nf is not None or nr is not None)):
@@ -384,43 +368,41 @@ def evaluate(
             "--fold all evaluates each fold's own run: give --nf/--nr (and --runs), "
             "not --run or --checkpoint, which hold one fold's model"
         )
-    results = []
-    for k in _folds(data, fold):
-        path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k)) / CHECKPOINT_FILE
-        where = plots or path.parent
-        result, base = evaluate_with_baseline(data, k, path, where)
-        result["baseline"] = {key: base[key] for key in BASELINE_KEYS}
-        results.append(result)
-        if fold != "all" and not as_json:
-            click.echo(format_result(result))
-            h = ", ".join(f"{k} {v:.1f} deg" for k, v in base["heading_rmse_deg"].items())
-            click.echo(
-                f"  beside it, the phase-correlation baseline on the same windows: RMSE "
-                f"{base['rmse']:.2f} deg/s, normalised MSE {base['mse_normalized']:.5f}; "
-                f"heading error after {h}"
-            )
-            click.echo(f"  plots: {where}/eval-fold-{k}-*.png")
-    if fold != "all":
+    folds = _folds(data, fold)
+    if fold == "all":
+        summary = evaluate_folds(data, runs, nf or 3, nr or 1, folds, plots)
         if as_json:
-            echo_json(results[0])
+            echo_json(summary.to_dict())
+        else:
+            click.echo(format_summary(summary))
         return
-    summary = summarize_folds(results)
+    (k,) = folds
+    path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k)) / CHECKPOINT_FILE
+    both = evaluate_with_baseline(data, k, path, plots)  # --plots given: it must be writable
+    where = plots
+    if plots is None:  # the run's own directory, which may be read-only: warn, go on
+        try:
+            write_plots(both, path.parent)
+            where = path.parent
+        except OSError as e:
+            click.echo(
+                f"warning: no plots: cannot write {e.filename or path.parent} ({e.strerror}); "
+                "pass --plots DIR for them",
+                err=True,
+            )
     if as_json:
-        echo_json({"nf": results[0]["nf"], "nr": results[0]["nr"], **summary})
+        echo_json(both.to_dict())
         return
-    r0 = results[0]
-    click.echo(
-        f"{len(results)} folds, {r0['model']} Nf={r0['nf']} Nr={r0['nr']} beside the "
-        "phase-correlation baseline (deg/s; heading error in deg):"
-    )
-    click.echo(format_folds(summary))
+    click.echo(format_with_baseline(both))
+    if where is not None:
+        click.echo(f"  plots: {where}/eval-fold-{k}-*.png")
 
 
 @click.command()
 @fold_option
 @click.option(
     "--nf",
-    type=click.IntRange(2, 10),
+    type=NF,
     default=3,
     show_default=True,
     help="Frames per window (the CNN's windows).",
@@ -451,9 +433,8 @@ def baseline(fold_k: int, nf: int, nr: int, data: Path, as_json: bool) -> None:
     from thermal_odometry_cli.evaluation.report import format_result
 
     result = evaluate_baseline(data, fold_k, nf, nr)
-    result.pop("_plot")
     if as_json:
-        echo_json(result)
+        echo_json(result.to_dict())
     else:
         click.echo(format_result(result))
 
@@ -466,7 +447,13 @@ def baseline(fold_k: int, nf: int, nr: int, data: Path, as_json: bool) -> None:
     show_default=True,
     help="Where the demo dataset goes (made if missing).",
 )
-@runs_option
+@click.option(
+    "--runs",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("demo-runs"),
+    show_default=True,
+    help="Where the demo's training run goes (apart from `todo train`'s ./runs).",
+)
 @click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True)
 @quiet_option
 @click.pass_context
@@ -483,48 +470,19 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
       todo demo
       todo demo --data ./demo --epochs 20
     """
-    from thermal_odometry_cli.dataset.schema import MANIFEST_FILE
-    from thermal_odometry_cli.dataset.split import write_folds
-    from thermal_odometry_cli.dataset.validate import validate_dataset
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
+    from thermal_odometry_cli.demo import DemoConfig, DemoStep, run_demo
     from thermal_odometry_cli.evaluation.report import format_result
-    from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
-    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, TrainConfig
-    from thermal_odometry_cli.training.fit import train as run_train
 
-    show = not is_quiet(ctx, quiet)
-    t0 = time.perf_counter()
-    click.echo(
-        f"todo demo: simulate, validate, split, train fold 1 ({epochs} epochs), evaluate; "
-        f"about {DEMO_SECONDS * (1 + epochs / 20) / 2:.0f} s on 2 idle cores, longer while "
-        "other work shares them"
-    )
-    if not (data / MANIFEST_FILE).exists():
-        click.echo(
-            f"1/5 simulating the demo preset into {data} (simulated data, not a real camera)"
-        )
-        simulate_dataset(SimulateConfig(data=data, preset="demo"), show_progress=show)
-    else:
-        click.echo(f"1/5 using the dataset already in {data}")
-    report = validate_dataset(data)
-    if not report.ok():
-        raise click.ClickException(
-            f"{data} does not validate; run `todo validate --data {shlex.quote(str(data))}`"
-        )
-    click.echo(f"2/5 validated: {report.acquisitions} acquisitions, {report.frames} frames")
-    folds = write_folds(data, "garden")
-    click.echo(f"3/5 split: {len(folds)} garden folds; fold 1 tests on {folds[0].test[0]}")
-    r = run_train(
-        TrainConfig(data=data, runs=runs, fold=1, epochs=epochs, resume=True), show_progress=show
-    )
-    click.echo(
-        f"4/5 trained fold 1: {r.n_windows} windows, loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f}"
-    )
-    result, base = evaluate_with_baseline(data, 1, r.run_dir / CHECKPOINT_FILE, r.run_dir)
-    click.echo("5/5 evaluated (simulated data):")
-    click.echo(format_result(result))
-    click.echo(format_result(base))
-    click.echo(f"done in {time.perf_counter() - t0:.0f} s; plots in {r.run_dir}")
+    config = DemoConfig(data=data, runs=runs, epochs=epochs)
+    click.echo(config.describe())
+
+    def step(s: DemoStep) -> None:
+        click.echo(str(s))
+
+    r = run_demo(config, show_progress=not is_quiet(ctx, quiet), on_step=step)
+    click.echo(format_result(r.evaluation.result))
+    click.echo(format_result(r.evaluation.baseline))
+    click.echo(f"done in {r.seconds:.0f} s; plots in {r.run.run_dir}")
 
 
 @click.command()
@@ -602,13 +560,7 @@ def sweep(
       todo sweep --backend ray --address auto --data /shared/paper --runs /shared/runs
     """
     from thermal_odometry_cli.progress import note
-    from thermal_odometry_cli.training.sweep import (
-        RunDone,
-        SweepConfig,
-        collect_results,
-        run_sweep,
-        write_results,
-    )
+    from thermal_odometry_cli.sweep import RunDone, SweepConfig, run_and_evaluate
 
     config = SweepConfig(
         data=data,
@@ -625,7 +577,6 @@ def sweep(
         backend=backend,
         address=address,
     )
-    t0 = time.perf_counter()
     show = not is_quiet(ctx, quiet)
 
     def report(r: RunDone) -> None:
@@ -646,18 +597,9 @@ def sweep(
                 "(Nf and Nr change each run's cost; finished runs are skipped)"
             )
 
-    grid = run_sweep(config, show_progress=show, on_run=report, on_estimate=estimate)
-    rows = collect_results(data, runs, grid)
-    written = write_results(rows, runs / "sweep")
-    seconds = time.perf_counter() - t0
+    done = run_and_evaluate(config, show_progress=show, on_run=report, on_estimate=estimate)
     if as_json:
-        echo_json(
-            {
-                "runs": len(grid),
-                "seconds": round(seconds, 1),
-                "written": [str(p) for p in written],
-                "results": rows,
-            }
-        )
+        echo_json(done.to_dict())
         return
-    click.echo(f"{len(grid)} runs in {seconds:.0f} s; wrote {', '.join(map(str, written))}")
+    written = ", ".join(map(str, done.written))
+    click.echo(f"{len(done.grid)} runs in {done.seconds:.0f} s; wrote {written}")

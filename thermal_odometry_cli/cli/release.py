@@ -42,9 +42,10 @@ def release(
     every fact the data can answer, croissant.json, CITATION.cff, LICENSE,
     SHA256SUMS) and OUT/NAME-X.Y.Z.tar.gz, byte-identical when rebuilt from
     the same inputs (SOURCE_DATE_EPOCH, or the data's last acquisition, fixes
-    the time). A version is never overwritten. Each question release.toml
-    leaves unanswered is a warning on stderr (the release says it is
-    unanswered); --json prints what was written as one object.
+    the time). A version is never overwritten, and an interrupted build
+    leaves nothing under the release's names. Each question release.toml
+    leaves unanswered, and a version or licence it leaves at the default, is
+    a warning on stderr; --json prints what was written as one object.
 
     \b
     Examples:
@@ -112,7 +113,8 @@ def verify(ctx: click.Context, path: Path, as_json: bool) -> None:
 
     Extracts safely (refusing absolute paths, '..', links and devices),
     checks every sha256, checks that the card, the datasheet, croissant.json
-    and the manifest agree on files and counts, and validates the data.
+    and the manifest agree on files and counts, and validates the data. A
+    truncated or damaged archive is reported as a problem (exit 1).
 
     \b
     Examples:

@@ -8,7 +8,7 @@ import shlex
 import signal
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 import click
 
@@ -25,6 +25,7 @@ from thermal_odometry_cli.cli.common import (
     quiet_option,
 )
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
+from thermal_odometry_cli.rig.capture import CAPTURE_TIMEOUT_S, frames_text
 
 if TYPE_CHECKING:
     from thermal_odometry_cli.dataset.capture import CaptureWriter
@@ -62,7 +63,7 @@ def ports(extra: tuple[str, ...], no_probe: bool, as_json: bool) -> None:
 
     found = list_ports(list(extra), probe_ports=not no_probe)
     if as_json:
-        echo_json([p.__dict__ for p in found])
+        echo_json([p.to_dict() for p in found])
         return
     if not found:
         click.echo("no serial ports found (is the rig plugged in? try `todo rig sim`)")
@@ -105,56 +106,29 @@ def capture(
     """
     from thermal_odometry_cli.dataset.capture import CaptureWriter
     from thermal_odometry_cli.rig.camera import CameraError, GYCamera
+    from thermal_odometry_cli.rig.capture import CaptureConfig, CaptureReport
+    from thermal_odometry_cli.rig.capture import capture as run_capture
 
+    # Read here, not as the config's default, so that tests can shorten it.
+    config = CaptureConfig(frames=frames, stall_timeout_s=CAPTURE_TIMEOUT_S)
     # Before the camera is opened: a file that is there already is refused at once.
     writer = CaptureWriter.create(out) if out is not None else None
-    count, mean_sum = 0, 0.0
+    report: CaptureReport | None = None
     try:
         with contextlib.ExitStack() as stack:
             if writer is not None:
                 stack.enter_context(writer)
             cam = stack.enter_context(GYCamera(camera_port, baud))
-            t = last = time.monotonic()
-            while count < frames:
-                got = cam.read(0.25)[: frames - count]
-                if writer is not None:
-                    writer.append(got)  # also makes what is held durable on time while idle
-                if got:
-                    count += len(got)
-                    mean_sum += sum(float(f.pixels.mean()) for f in got)
-                    last = time.monotonic()
-                elif time.monotonic() - last > CAPTURE_TIMEOUT_S:
-                    st = cam.parser.stats
-                    seen = f"{st.skipped_bytes} bytes skipped, {st.bad_checksums} bad checksums"
-                    raise CameraError(
-                        f"{camera_port} stopped sending: no valid frame for "
-                        f"{CAPTURE_TIMEOUT_S:g} s after {_frames(count)} ({seen})"
-                        if count
-                        else f"no valid frame from {camera_port} in {CAPTURE_TIMEOUT_S:g} s at "
-                        f"{cam.baud} baud ({seen}): is it the camera's port?"
-                    )
-            dt = time.monotonic() - t
-    except KeyboardInterrupt:
-        if writer is None:
-            click.echo(f"Interrupted after {_frames(count)}.", err=True)
-        else:
-            click.echo(f"Interrupted: {_saved(writer)}", err=True)
-        ctx.exit(EXIT_INTERRUPTED)
+            report = run_capture(cam, config, writer)
+    except KeyboardInterrupt:  # while opening or closing: the capture itself reports it
+        _interrupted(ctx, writer, report.frames if report is not None else 0)
     except CameraError as e:
         if writer is None:
             raise
         raise click.ClickException(f"{e}; {_saved(writer)}") from None
-    st = cam.parser.stats
-    result = {
-        "port": camera_port,
-        "baud": cam.baud,
-        "frames": count,
-        "fps": round((count - 1) / dt, 2) if count > 1 and dt > 0 else None,
-        "bad_checksums": st.bad_checksums,
-        "resyncs": st.resyncs,
-        "skipped_bytes": st.skipped_bytes,
-        "mean_c": round(mean_sum / count / 100, 2),
-    }
+    if report.interrupted:
+        _interrupted(ctx, writer, report.frames)
+    result = report.to_dict()
     if out is not None:
         result["out"] = str(out)
     if as_json:
@@ -162,12 +136,19 @@ def capture(
     else:
         click.echo(
             f"{result['frames']} frames from {camera_port} at {result['baud']} baud: "
-            f"{result['fps']} fps, {st.bad_checksums} bad checksums, {st.resyncs} resyncs, "
-            f"mean {result['mean_c']} degC" + (f"; saved to {out}" if out else "")
+            f"{result['fps']} fps, {report.bad_checksums} bad checksums, "
+            f"{report.resyncs} resyncs, mean {result['mean_c']} degC"
+            + (f"; saved to {out}" if out else "")
         )
 
 
-CAPTURE_TIMEOUT_S = 3.0  # a camera silent this long has stopped answering
+def _interrupted(ctx: click.Context, writer: CaptureWriter | None, frames: int) -> NoReturn:
+    """Say what a capture stopped by Ctrl-C received (and kept), and exit 130."""
+    if writer is None:
+        click.echo(f"Interrupted after {frames_text(frames)}.", err=True)
+    else:
+        click.echo(f"Interrupted: {_saved(writer)}", err=True)
+    ctx.exit(EXIT_INTERRUPTED)
 
 
 def _saved(writer: CaptureWriter) -> str:
@@ -175,11 +156,7 @@ def _saved(writer: CaptureWriter) -> str:
     r = writer.close()
     if r.path is None:
         return f"no frame received, nothing written to {writer.out}"
-    return f"{_frames(r.frames)} saved to {r.path}"
-
-
-def _frames(n: int) -> str:
-    return f"{n} frame" if n == 1 else f"{n} frames"
+    return f"{frames_text(r.frames)} saved to {r.path}"
 
 
 @rig.command()
@@ -193,51 +170,20 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
     Examples:
       todo rig check --camera /dev/ttyUSB0 --servo /dev/ttyACM0
     """
-    from thermal_odometry_cli.rig.camera import GYCamera
-    from thermal_odometry_cli.rig.servo import ServoController
+    from thermal_odometry_cli.rig.check import CheckConfig
+    from thermal_odometry_cli.rig.check import check as run_check
 
-    with ServoController(servo_port) as servo, GYCamera(camera_port, None) as cam:
-        frame = cam.frames(1)[0]
-        assert servo.info is not None
-        servo.limits(0, 30, 1000)
-        servo.home()
-        servo.plan(20, 1)
-        servo.run()
-        deadline = time.monotonic() + 10
-        moved = 0.0
-        while time.monotonic() < deadline:
-            got = servo.poll()
-            if got:
-                moved = max(moved, max(s.angle_deg for s in got))
-                if got[-1].phase == "I" and got[-1].pass_no >= 0:
-                    break
-            time.sleep(0.01)
-        servo.home()
-    mean_c = round(float(frame.pixels.mean()) / 100, 2)
-    result = {
-        "camera": {
-            "port": camera_port,
-            "baud": cam.baud,
-            "mean_c": round(float(frame.pixels.mean()) / 100, 2),
-            "ta_c": frame.ta / 100,
-        },
-        "servo": {
-            "port": servo_port,
-            "firmware": servo.info.firmware,
-            "protocol": servo.info.protocol,
-            "moved_deg": round(moved, 2),
-        },
-    }
+    r = run_check(CheckConfig(camera=camera_port, servo=servo_port))
     if as_json:
-        echo_json(result)
+        echo_json(r.to_dict())
     else:
         click.echo(
-            f"camera: {camera_port}, GY-MCU90640 at {cam.baud} baud, one frame: "
-            f"mean {mean_c} degC, Ta {frame.ta / 100:g} degC"
+            f"camera: {r.camera}, GY-MCU90640 at {r.baud} baud, one frame: "
+            f"mean {round(r.mean_c, 2)} degC, Ta {r.ta_c:g} degC"
         )
         click.echo(
-            f"servo:  {servo_port}, todo servo firmware {servo.info.firmware} "
-            f"(protocol {servo.info.protocol}), moved {moved:.1f} deg and back"
+            f"servo:  {r.servo}, todo servo firmware {r.firmware} "
+            f"(protocol {r.protocol}), moved {r.moved_deg:.1f} deg and back"
         )
 
 
@@ -335,15 +281,9 @@ def firmware(out: Path) -> None:
       todo rig firmware --out ./firmware
       arduino-cli compile --fqbn arduino:avr:uno ./firmware/todo_servo
     """
-    from importlib import resources
+    from thermal_odometry_cli.rig.sketch import write_sketch
 
-    target = out / "todo_servo" / "todo_servo.ino"
-    if target.exists():
-        raise click.ClickException(f"{target} exists already, not overwriting")
-    src = resources.files("thermal_odometry_cli.rig").joinpath("firmware/todo_servo/todo_servo.ino")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
-    click.echo(f"wrote {target}")
+    click.echo(f"wrote {write_sketch(out)}")
 
 
 OTHER_ENVIRONMENT = "other:"  # --env other:NAME: an environment not among the paper's four

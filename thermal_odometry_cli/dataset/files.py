@@ -1,4 +1,4 @@
-"""Durable file operations: atomic writes, directory fsync, hashing, the manifest lock.
+"""Durable file operations: atomic writes, directory fsync, hashing, the locks.
 
 A file becomes visible under its final name only when it is complete: it is
 written under a temporary name in the same directory, fsynced, renamed with
@@ -22,11 +22,15 @@ from thermal_odometry_cli.dataset.schema import (
     Manifest,
     temp_name,
 )
+from thermal_odometry_cli.errors import DatasetError
 
 try:  # POSIX advisory locks; Windows has none, and there a single writer is assumed.
     import fcntl
 except ImportError:  # pragma: no cover - exercised on Windows only
     fcntl = None  # type: ignore[assignment]
+
+WRITER_LOCK_FILE = ".writer.lock"
+"""In an acquisition's directory, locked by the process writing it (:func:`lock_acquisition`)."""
 
 
 def fsync_dir(path: Path) -> None:
@@ -110,6 +114,54 @@ def manifest_lock(root: Path) -> Iterator[None]:
         finally:
             if fcntl is not None:
                 fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def lock_acquisition(adir: Path) -> BinaryIO:
+    """Take an acquisition's writer lock without waiting; refuse if another process holds it.
+
+    The holder keeps the returned file open for as long as it writes, and
+    lets go with :func:`unlock_acquisition`, which removes the lock file; so
+    after locking we check that the file we locked is still the one on disk,
+    and if its holder removed it in between, we lock the new one.
+
+    Args:
+        adir: The acquisition's directory (it must exist).
+
+    Returns:
+        The open lock file.
+
+    Raises:
+        DatasetError: another process holds the lock.
+    """
+    path = adir / WRITER_LOCK_FILE
+    while True:
+        f = open(path, "a+b")  # noqa: SIM115 - held for the writer's lifetime
+        if fcntl is None:
+            return f
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            raise DatasetError(
+                f"{adir} is being written by another process; wait for it to finish"
+            ) from None
+        try:
+            if os.fstat(f.fileno()).st_ino == os.stat(path).st_ino:
+                return f
+        except FileNotFoundError:
+            pass
+        f.close()
+
+
+def unlock_acquisition(adir: Path, lock_file: BinaryIO) -> None:
+    """Remove the writer lock file, then let go of the lock.
+
+    In that order, so that whoever locks next checks what it locked (see
+    :func:`lock_acquisition`).
+    """
+    with contextlib.suppress(OSError):
+        os.unlink(adir / WRITER_LOCK_FILE)
+    lock_file.close()
 
 
 def write_manifest(root: Path, manifest: Manifest) -> None:

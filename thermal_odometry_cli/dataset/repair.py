@@ -35,10 +35,13 @@ from pathlib import Path
 from typing import Any
 
 from thermal_odometry_cli.dataset.files import (
+    WRITER_LOCK_FILE,
     fsync_dir,
+    lock_acquisition,
     manifest_lock,
     remove_durably,
     sha256_file,
+    unlock_acquisition,
     write_manifest,
 )
 from thermal_odometry_cli.dataset.schema import (
@@ -57,7 +60,6 @@ from thermal_odometry_cli.dataset.schema import (
     acquisition_dir,
     has_dataset_files,
 )
-from thermal_odometry_cli.dataset.writer import LOCK_FILE as WRITER_LOCK_FILE
 from thermal_odometry_cli.errors import DatasetError, ManifestError, RepairError, ShardError
 
 log = logging.getLogger(__name__)
@@ -307,16 +309,14 @@ def _describe_change(before: Manifest | None, after: Manifest) -> str:
 
 @contextlib.contextmanager
 def _writer_lock(adir: Path) -> Iterator[None]:
-    from thermal_odometry_cli.dataset.writer import AcquisitionWriter, release_lock
-
     try:
-        f = AcquisitionWriter._lock(adir)
+        f = lock_acquisition(adir)
     except DatasetError as e:
         raise RepairError(f"cannot repair: {e}") from None
     try:
         yield
     finally:
-        release_lock(adir, f)
+        unlock_acquisition(adir, f)
 
 
 def _scan(
@@ -413,7 +413,7 @@ def _rebuild(
     keep_empty: bool = False,
 ) -> tuple[AcquisitionRecord | None, list[Path]]:
     """The acquisition's new record, and the files to delete once it is written."""
-    from thermal_odometry_cli.dataset.writer import WriterConfig, compact, next_shard_seq
+    from thermal_odometry_cli.dataset.shards import SHARD_FRAMES, compact, next_shard_seq
 
     shards = sorted((f for f in files if f.kind == "shard"), key=lambda f: f.first)
     parts = sorted((f for f in files if f.kind == "part"), key=lambda f: f.first)
@@ -469,7 +469,7 @@ def _rebuild(
         manifest,
         [p.path for p in live],
         first_seq=next_shard_seq(acquisition_dir(root, acq_id)),
-        shard_frames=WriterConfig().shard_frames,
+        shard_frames=SHARD_FRAMES,
     )
     if live:
         report.actions.append(

@@ -25,6 +25,14 @@ from typing import Any, Literal
 import numpy as np
 
 from thermal_odometry_cli.errors import ManifestError
+from thermal_odometry_cli.mlx90640 import COLS as COLS
+from thermal_odometry_cli.mlx90640 import LENSES_DEG as LENSES_DEG
+from thermal_odometry_cli.mlx90640 import PIXEL_MAX_C as PIXEL_MAX_C
+from thermal_odometry_cli.mlx90640 import PIXEL_MIN_C as PIXEL_MIN_C
+from thermal_odometry_cli.mlx90640 import PIXELS as PIXELS
+from thermal_odometry_cli.mlx90640 import REFRESH_RATES_HZ as REFRESH_RATES_HZ
+from thermal_odometry_cli.mlx90640 import ROWS as ROWS
+from thermal_odometry_cli.mlx90640 import fov_problem, reading_pattern_problem, refresh_problem
 
 log = logging.getLogger(__name__)
 
@@ -56,13 +64,9 @@ TEMP_RE = re.compile(r"^(?P<name>.+)\.(?P<frames>\d+)\.tmp$")
 ACQUISITION_ID_RE = re.compile(r"^[a-z][a-z0-9_]*-\d{2,}$")
 
 # --- the sensor's frame ----------------------------------------------------
+# ROWS, COLS, PIXELS, PIXEL_MIN_C and PIXEL_MAX_C are the MLX90640's, from mlx90640.py.
 
-ROWS = 24
-COLS = 32
-PIXELS = ROWS * COLS
 PIXEL_SCALE = 100  # stored value = degC x 100, as the GY-MCU90640 sends it
-PIXEL_MIN_C = -40.0  # MLX90640 object range
-PIXEL_MAX_C = 300.0
 
 ENVIRONMENTS: tuple[str, ...] = ("lab", "dining", "kitchen", "garden")
 """The paper's four environments, in the order of its Table 1."""
@@ -81,11 +85,6 @@ UNITS: dict[str, str] = {
     "speed_dps": "deg/s, positive = counter-clockwise seen from above",
     "angle_deg": "deg, servo angle",
 }
-
-REFRESH_RATES_HZ = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
-"""MLX90640 refresh-rate register settings; the rate is per subpage."""
-
-LENSES_DEG = {"BAB": (55.0, 35.0), "BAA": (110.0, 75.0)}
 
 AcquisitionStatus = Literal["recording", "closed"]
 ACQUISITION_STATUSES = ("recording", "closed")
@@ -189,6 +188,12 @@ def _require(cond: bool, where: str, message: str) -> None:
         raise ManifestError(f"{where}: {message}")
 
 
+def _require_fact(problem: str | None, where: str) -> None:
+    """Refuse a setting the MLX90640 does not have (``problem`` from ``mlx90640.py``)."""
+    if problem is not None:
+        raise ManifestError(f"{where}: {problem}")
+
+
 def _is_int(v: object) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -229,28 +234,16 @@ class SensorConfig:
             where,
             f"frame size must be {ROWS}x{COLS}, got {self.rows}x{self.cols}",
         )
+        _require_fact(fov_problem(self.fov_deg), where)
         fov = tuple(self.fov_deg)
-        _require(
-            len(fov) == 2 and all(_is_number(v) and 0 < v < 180 for v in fov),
-            where,
-            f"fov_deg must be two angles in (0, 180), got {self.fov_deg!r}",
-        )
         object.__setattr__(self, "fov_deg", (float(fov[0]), float(fov[1])))
-        _require(
-            self.refresh_hz in REFRESH_RATES_HZ,
-            where,
-            f"refresh_hz must be one of {REFRESH_RATES_HZ}, got {self.refresh_hz!r}",
-        )
+        _require_fact(refresh_problem(self.refresh_hz), where)
         _require(
             _is_number(self.fps) and 0 < self.fps <= self.refresh_hz,
             where,
             f"fps must be in (0, refresh_hz={self.refresh_hz}], got {self.fps!r}",
         )
-        _require(
-            self.reading_pattern in ("chess", "interleaved"),
-            where,
-            f"reading_pattern must be 'chess' or 'interleaved', got {self.reading_pattern!r}",
-        )
+        _require_fact(reading_pattern_problem(self.reading_pattern), where)
         _require(
             _is_number(self.emissivity) and 0 < self.emissivity <= 1,
             where,

@@ -1,8 +1,9 @@
-"""Parquet shards: the Arrow schema of a frame row, and verified reads and writes.
+"""Parquet shards: the Arrow schema of a frame row, verified reads and writes, compaction.
 
 Each shard file is self-describing: besides its rows it carries, in the Parquet
 key-value metadata, the acquisition header and the sensor settings, so the
-manifest can be rebuilt from the shards alone (``todo repair``).
+manifest can be rebuilt from the shards alone (``todo repair``). Compacting
+parts into shards is shared by the writer (on close) and by ``todo repair``.
 """
 
 from __future__ import annotations
@@ -24,12 +25,17 @@ from thermal_odometry_cli.dataset.schema import (
     NO_SEGMENT,
     PIXELS,
     ROWS,
+    SHARD_FILE,
+    SHARD_RE,
     UNITS,
+    AcquisitionRecord,
     FrameBatch,
+    Manifest,
     ShardRecord,
+    acquisition_dir,
     strict_json_dumps,
 )
-from thermal_odometry_cli.errors import ShardError
+from thermal_odometry_cli.errors import DatasetError, ShardError
 
 PIXELS_TYPE = pa.list_(pa.int16(), PIXELS)
 
@@ -313,3 +319,99 @@ def read_verified(path: Path) -> tuple[ShardMeta, pa.Table]:
     if len(idx) > 1 and not bool(np.all(np.diff(idx) > 0)):
         raise ShardError(f"{path}: frame indices are not strictly increasing")
     return meta, table
+
+
+SHARD_FRAMES = 16384
+"""The most frames in one compacted shard, unless the writer is configured otherwise."""
+
+
+def acquisition_header(record: AcquisitionRecord) -> dict[str, Any]:
+    """The part of an acquisition record that every one of its files carries."""
+    return {
+        "id": record.id,
+        "environment": record.environment,
+        "index": record.index,
+        "speeds_dps": list(record.speeds_dps),
+        "max_speed_dps": record.max_speed_dps,
+        "started_utc": record.started_utc,
+        "source": record.source,
+    }
+
+
+def dataset_header(manifest: Manifest) -> dict[str, Any]:
+    """The dataset-level facts every file carries (to rebuild a lost manifest).
+
+    It leaves out when the dataset was created, so that the same frames give
+    byte-identical files (the simulator relies on it).
+    """
+    d = manifest.to_dict()
+    for key in ("acquisitions", "created_utc"):
+        d.pop(key)
+    return d
+
+
+def next_shard_seq(adir: Path) -> int:
+    """The sequence number of the next shard in an acquisition's directory (0 for the first)."""
+    seqs = [int(m.group(1)) for p in adir.iterdir() if (m := SHARD_RE.match(p.name))]
+    return max(seqs, default=-1) + 1
+
+
+def compact(
+    root: Path,
+    record: AcquisitionRecord,
+    manifest: Manifest,
+    parts: list[Path],
+    *,
+    first_seq: int,
+    shard_frames: int = SHARD_FRAMES,
+) -> list[ShardRecord]:
+    """Join part files into shards of at most ``shard_frames`` frames.
+
+    The parts are left in place: the caller deletes them once the manifest
+    lists the shards.
+
+    Args:
+        root: The dataset root.
+        record: The acquisition the parts belong to.
+        manifest: The dataset's manifest (for the header each shard carries).
+        parts: The part files, in any order.
+        first_seq: The first new shard's sequence number (see :func:`next_shard_seq`).
+        shard_frames: The most frames in one shard (whole parts only, so a
+            shard may hold fewer).
+
+    Returns:
+        The new shards' records, in frame order.
+
+    Raises:
+        ShardError: a part does not verify.
+        DatasetError: a shard of that name exists already.
+    """
+    if not parts:
+        return []
+    # Whole parts only: a part never straddles two shards, so after a crash during
+    # compaction every part is either inside a finished shard or in none.
+    groups: list[list[pa.Table]] = []
+    size = 0
+    for p in sorted(parts):
+        table = read_verified(p)[1].replace_schema_metadata(None)
+        if not groups or size + table.num_rows > shard_frames:
+            groups.append([])
+            size = 0
+        groups[-1].append(table)
+        size += table.num_rows
+    out = []
+    adir = acquisition_dir(root, record.id)
+    for k, group in enumerate(groups):
+        path = adir / SHARD_FILE.format(seq=first_seq + k)
+        if path.exists():
+            raise DatasetError(f"{path} exists already, not overwriting")
+        rec = write_shard(
+            root,
+            path,
+            pa.concat_tables(group),
+            kind="shard",
+            acquisition=acquisition_header(record),
+            dataset=dataset_header(manifest),
+        )
+        out.append(rec)
+    return out

@@ -13,7 +13,11 @@ from typing import Any
 
 from thermal_odometry_cli.dataset.files import update_manifest
 from thermal_odometry_cli.dataset.schema import Manifest
-from thermal_odometry_cli.errors import DatasetError
+from thermal_odometry_cli.errors import DatasetError, UsageError
+
+
+class NoSuchFoldError(DatasetError, UsageError):
+    """``--fold K`` names a fold the dataset does not have (exit 2)."""
 
 
 @dataclass(frozen=True)
@@ -123,4 +127,4 @@ def fold(manifest: Manifest, k: int) -> Fold:
     for f in folds:
         if f.fold == k:
             return f
-    raise DatasetError(f"there is no fold {k}; the dataset has folds 1..{len(folds)}")
+    raise NoSuchFoldError(f"there is no fold {k}; the dataset has folds 1..{len(folds)}")

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from thermal_odometry_cli.dataset.files import sha256_file
+from thermal_odometry_cli.dataset.files import WRITER_LOCK_FILE, sha256_file
 from thermal_odometry_cli.dataset.reader import count_drops
 from thermal_odometry_cli.dataset.schema import (
     ACQUISITIONS_DIR,
@@ -36,7 +36,6 @@ from thermal_odometry_cli.dataset.schema import (
     has_dataset_files,
     require_finite,
 )
-from thermal_odometry_cli.dataset.writer import LOCK_FILE as WRITER_LOCK_FILE
 from thermal_odometry_cli.errors import DatasetError, ManifestError, ShardError
 
 Severity = Literal["error", "warning"]

@@ -20,9 +20,7 @@ durable unit); ``todo repair`` or ``writer.resume`` finishes what was on disk.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import time
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -35,8 +33,10 @@ import numpy as np
 from thermal_odometry_cli import __version__
 from thermal_odometry_cli.dataset.files import (
     fsync_dir,
+    lock_acquisition,
     manifest_lock,
     remove_durably,
+    unlock_acquisition,
     write_manifest,
 )
 from thermal_odometry_cli.dataset.schema import (
@@ -45,14 +45,20 @@ from thermal_odometry_cli.dataset.schema import (
     MANIFEST_LOCK_FILE,
     NO_SEGMENT,
     PART_FILE,
-    SHARD_FILE,
-    SHARD_RE,
     AcquisitionRecord,
     FrameBatch,
     Manifest,
     SensorConfig,
-    ShardRecord,
     acquisition_dir,
+)
+from thermal_odometry_cli.dataset.shards import (
+    SHARD_FRAMES,
+    acquisition_header,
+    batch_to_table,
+    compact,
+    dataset_header,
+    next_shard_seq,
+    write_shard,
 )
 from thermal_odometry_cli.errors import (
     AcquisitionExistsError,
@@ -61,13 +67,6 @@ from thermal_odometry_cli.errors import (
 )
 
 log = logging.getLogger(__name__)
-
-LOCK_FILE = ".writer.lock"
-
-try:
-    import fcntl
-except ImportError:  # pragma: no cover - Windows
-    fcntl = None  # type: ignore[assignment]
 
 
 @dataclass(frozen=True)
@@ -84,7 +83,7 @@ class WriterConfig:
 
     durable_frames: int = 8
     durable_seconds: float = 1.0
-    shard_frames: int = 16384
+    shard_frames: int = SHARD_FRAMES
 
     def __post_init__(self) -> None:
         if self.durable_frames < 1:
@@ -93,95 +92,6 @@ class WriterConfig:
             raise DatasetError(f"durable_seconds must be > 0, got {self.durable_seconds}")
         if self.shard_frames < self.durable_frames:
             raise DatasetError("shard_frames must be >= durable_frames")
-
-
-def acquisition_header(record: AcquisitionRecord) -> dict[str, Any]:
-    """The part of an acquisition record that every one of its files carries."""
-    return {
-        "id": record.id,
-        "environment": record.environment,
-        "index": record.index,
-        "speeds_dps": list(record.speeds_dps),
-        "max_speed_dps": record.max_speed_dps,
-        "started_utc": record.started_utc,
-        "source": record.source,
-    }
-
-
-def dataset_header(manifest: Manifest) -> dict[str, Any]:
-    """The dataset-level facts every file carries (to rebuild a lost manifest).
-
-    It leaves out when the dataset was created, so that the same frames give
-    byte-identical files (the simulator relies on it).
-    """
-    d = manifest.to_dict()
-    for key in ("acquisitions", "created_utc"):
-        d.pop(key)
-    return d
-
-
-def compact(
-    root: Path,
-    record: AcquisitionRecord,
-    manifest: Manifest,
-    parts: list[Path],
-    *,
-    first_seq: int,
-    shard_frames: int,
-) -> list[ShardRecord]:
-    """Join part files into shards of at most ``shard_frames`` frames.
-
-    The parts are left in place: the caller deletes them once the manifest
-    lists the shards.
-
-    Returns:
-        The new shards' records, in frame order.
-    """
-    import pyarrow as pa
-
-    from thermal_odometry_cli.dataset.shards import read_verified, write_shard
-
-    if not parts:
-        return []
-    # Whole parts only: a part never straddles two shards, so after a crash during
-    # compaction every part is either inside a finished shard or in none.
-    groups: list[list[pa.Table]] = []
-    size = 0
-    for p in sorted(parts):
-        table = read_verified(p)[1].replace_schema_metadata(None)
-        if not groups or size + table.num_rows > shard_frames:
-            groups.append([])
-            size = 0
-        groups[-1].append(table)
-        size += table.num_rows
-    out = []
-    adir = acquisition_dir(root, record.id)
-    for k, group in enumerate(groups):
-        path = adir / SHARD_FILE.format(seq=first_seq + k)
-        if path.exists():
-            raise DatasetError(f"{path} exists already, not overwriting")
-        rec = write_shard(
-            root,
-            path,
-            pa.concat_tables(group),
-            kind="shard",
-            acquisition=acquisition_header(record),
-            dataset=dataset_header(manifest),
-        )
-        out.append(rec)
-    return out
-
-
-def release_lock(adir: Path, lock_file: BinaryIO) -> None:
-    """Remove the writer lock file, then let go of the lock (in that order, see ``_lock``)."""
-    with contextlib.suppress(OSError):
-        os.unlink(adir / LOCK_FILE)
-    lock_file.close()
-
-
-def next_shard_seq(adir: Path) -> int:
-    seqs = [int(m.group(1)) for p in adir.iterdir() if (m := SHARD_RE.match(p.name))]
-    return max(seqs, default=-1) + 1
 
 
 class AcquisitionWriter:
@@ -314,7 +224,7 @@ class AcquisitionWriter:
             write_manifest(root, manifest)
             adir.mkdir(parents=True, exist_ok=True)
             fsync_dir(adir.parent)
-            lock = cls._lock(adir)
+            lock = lock_acquisition(adir)
         return cls(root, record, manifest, config, next_index=0, next_seq=0, lock_file=lock)
 
     @classmethod
@@ -346,7 +256,7 @@ class AcquisitionWriter:
             raise DatasetMismatchError(cls._sensor_diff(manifest.sensor, sensor, root))
         adir = acquisition_dir(root, acquisition_id)
         adir.mkdir(parents=True, exist_ok=True)
-        lock = cls._lock(adir)
+        lock = lock_acquisition(adir)
         try:
             if record.status == "recording":
                 recover_acquisition(root, acquisition_id, keep_empty=True)
@@ -421,39 +331,21 @@ class AcquisitionWriter:
             **kw,
         )
 
-    @staticmethod
-    def _lock(adir: Path) -> BinaryIO:
-        """Take the acquisition's writer lock (without waiting), or say who holds it.
-
-        The lock file is removed by its holder when done (see :func:`release_lock`),
-        so after locking we check that the file we locked is still the one on disk;
-        if its holder removed it in between, we lock the new one.
-        """
-        path = adir / LOCK_FILE
-        while True:
-            f = open(path, "a+b")  # noqa: SIM115 - held for the writer's lifetime
-            if fcntl is None:
-                return f
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                f.close()
-                raise DatasetError(
-                    f"{adir} is being written by another process; wait for it to finish"
-                ) from None
-            try:
-                if os.fstat(f.fileno()).st_ino == os.stat(path).st_ino:
-                    return f
-            except FileNotFoundError:
-                pass
-            f.close()
-
     # -- writing --
 
     @property
     def last_timestamp_ns(self) -> int | None:
         """The timestamp of the last frame appended (or on disk, after resume)."""
         return self._last_ts
+
+    @property
+    def next_frame_index(self) -> int:
+        """The index a frame appended without one gets: one past the last frame.
+
+        That is the last frame appended, or after :meth:`resume` the last one
+        on disk (0 for a new acquisition).
+        """
+        return self._next_index
 
     @property
     def frames_written(self) -> int:
@@ -551,8 +443,6 @@ class AcquisitionWriter:
         return head
 
     def _write_part(self, n: int) -> None:
-        from thermal_odometry_cli.dataset.shards import batch_to_table, write_shard
-
         batch = self._take(n)
         assert batch.frame_index is not None
         path = self.dir / PART_FILE.format(first_index=int(batch.frame_index[0]))
@@ -602,7 +492,7 @@ class AcquisitionWriter:
             self._parts = []
         finally:
             self._closed = True
-            release_lock(self.dir, self._lock_file)
+            unlock_acquisition(self.dir, self._lock_file)
         return self.record
 
     def __enter__(self) -> AcquisitionWriter:

@@ -138,7 +138,7 @@ def estimate_shift(a: np.ndarray, b: np.ndarray, max_freq: float = 0.5) -> np.nd
 def pair_shifts(a: np.ndarray, b: np.ndarray, chess: bool = True) -> np.ndarray:
     """Shift (px) from each frame of ``a`` (M, 24, 32) to the same row of ``b``; each pair is
     estimated on its own, so a pair gives the same shift in whatever batch it comes."""
-    from thermal_odometry_cli.sim.sensor import subpage_mask
+    from thermal_odometry_cli.mlx90640 import subpage_mask
 
     a, b = a.astype(np.float64), b.astype(np.float64)
     if not chess:

@@ -14,6 +14,13 @@ from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
+from thermal_odometry_cli.evaluation.result import EvalResult, ModelResult, WithBaseline
+from thermal_odometry_cli.model.checkpoint import (
+    TrainingError,
+    fingerprint,
+    load_model,
+    read_run_info,
+)
 
 HORIZONS_S = (1.0, 10.0, 60.0)
 
@@ -61,7 +68,7 @@ def _heading(
     return window_heading_errors(angle, nf, starts, speeds, fps, HORIZONS_S)
 
 
-def _result(
+def _metrics(
     data: Path,
     manifest: Manifest,
     f: Fold,
@@ -72,23 +79,27 @@ def _result(
     y: np.ndarray,
     pred: np.ndarray,
 ) -> dict[str, Any]:
-    """The metrics contract for predictions ``pred`` of labels ``y`` on fold ``f``."""
+    """The fields of an :class:`EvalResult` for predictions ``pred`` of labels ``y`` on
+    fold ``f``, less the heading errors."""
     s = manifest.sensor
+    m = regression_metrics(
+        y,
+        pred,
+        train_mean=_train_mean(data, list(f.train), nf),
+        fov_x_deg=s.fov_deg[0],
+        fps=s.fps,
+    )
     return {
         "fold": f.fold,
-        "test_acquisitions": list(f.test),
+        "test_acquisitions": tuple(f.test),
         "nf": nf,
         "nr": nr,
         "params": params,
         "model": model,
-        **regression_metrics(
-            y,
-            pred,
-            train_mean=_train_mean(data, list(f.train), nf),
-            fov_x_deg=s.fov_deg[0],
-            fps=s.fps,
-        ),
-        "_plot": {"y": y.tolist(), "pred": pred.tolist()},
+        **m,
+        "per_speed": tuple(m["per_speed"]),
+        "y": y,
+        "pred": pred,
     }
 
 
@@ -100,8 +111,6 @@ def _check_run(checkpoint: Path, manifest: Manifest, test: list[str]) -> bool | 
     (its fingerprint), and logs a warning when it is not; None for a bare
     checkpoint, which has nothing to check against.
     """
-    from thermal_odometry_cli.training.fit import TrainingError, fingerprint, read_run_info
-
     info = read_run_info(checkpoint.parent)
     if info is None:
         return None
@@ -124,10 +133,15 @@ def _check_run(checkpoint: Path, manifest: Manifest, test: list[str]) -> bool | 
     return same
 
 
-def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
-    """The metrics contract for a trained model on fold ``fold_k``'s test acquisition."""
+def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
+    """The metrics contract for a trained model on fold ``fold_k``'s test acquisition.
+
+    Raises:
+        TrainingError: the checkpoint cannot be loaded, or its run trained on an
+            acquisition this fold holds out.
+        DatasetError: no folds, or no such fold.
+    """
     from thermal_odometry_cli.model.cnn import count_parameters
-    from thermal_odometry_cli.training.fit import load_model
 
     model, scale = load_model(checkpoint)
     nf, nr = model.nf, model.nr
@@ -138,15 +152,17 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> dict[str, Any]:
     w = make_windows(frames, nf, nr)
     pred = predict(model, scale, w.x)
     s = manifest.sensor
-    result = _result(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred)
+    fields = _metrics(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred)
     allw = _all_windows(frames, nf, nr)
     speeds = predict(model, scale, allw.x)
-    result["heading_rmse_deg"] = _heading(frames, nf, allw.start, speeds, s.fps)
-    result["trained_on_this_data"] = same_data
-    return result
+    return ModelResult(
+        **fields,
+        heading_rmse_deg=_heading(frames, nf, allw.start, speeds, s.fps),
+        trained_on_this_data=same_data,
+    )
 
 
-def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict[str, Any]:
+def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> EvalResult:
     """The metrics contract for the phase-correlation baseline on the same windows as the
     CNN at (nf, nr); the baseline itself works on the windows' full-resolution frames."""
     from thermal_odometry_cli.evaluation.baseline import window_speeds
@@ -165,20 +181,30 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> dict
         frames.pixels, allw.start, n, s.fov_deg[0], s.fps, chess=s.reading_pattern == "chess"
     )
     pred = every[np.searchsorted(allw.start, w.start)]
-    result = _result(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
-    result["heading_rmse_deg"] = _heading(frames, n, allw.start, every, s.fps)
-    return result
+    fields = _metrics(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
+    return EvalResult(**fields, heading_rmse_deg=_heading(frames, n, allw.start, every, s.fps))
 
 
 def evaluate_with_baseline(
-    data: Path, fold_k: int, checkpoint: Path, plots: Path
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The CNN's and the baseline's metrics on fold ``fold_k``, their plots in ``plots``."""
+    data: Path, fold_k: int, checkpoint: Path, plots: Path | None
+) -> WithBaseline:
+    """The CNN's and the baseline's metrics on fold ``fold_k``, their plots in ``plots``
+    (None: no plots; :func:`write_plots` draws them later)."""
+    result = evaluate_model(data, fold_k, checkpoint)
+    base = evaluate_baseline(data, fold_k, result.nf, result.nr)
+    both = WithBaseline(result, base)
+    if plots is not None:
+        write_plots(both, plots)
+    return both
+
+
+def write_plots(both: WithBaseline, out: Path) -> None:
+    """``eval-fold-K-pred-vs-true.png`` and ``eval-fold-K-error-by-speed.png`` in ``out``,
+    the baseline beside the CNN.
+
+    Raises:
+        OSError: ``out`` cannot be written.
+    """
     from thermal_odometry_cli.evaluation.report import plot_result
 
-    result = evaluate_model(data, fold_k, checkpoint)
-    base = evaluate_baseline(data, fold_k, result["nf"], result["nr"])
-    plot_result(result, plots, f"eval-fold-{fold_k}", baseline=base)
-    for r in (result, base):
-        r.pop("_plot")
-    return result, base
+    plot_result(both.result, out, f"eval-fold-{both.result.fold}", baseline=both.baseline)

@@ -6,29 +6,52 @@ datasheet (``DATASHEET.md``, the seven sections of Datasheets for Datasets),
 Croissant 1.1 metadata with the RAI extension (``croissant.json``),
 ``CITATION.cff``, ``LICENSE`` and ``SHA256SUMS``; ``dist/NAME-X.Y.Z.tar.gz``
 is the same tree as a deterministic archive, with its ``.sha256``.
+
+Each of the three is built under a temporary name in the same folder
+(``.NAME-X.Y.Z.building``, ``.NAME-X.Y.Z.tar.gz.building``, ...), fsynced,
+and moved into place only when all three are complete; an interrupted build
+removes what it wrote, and the next build of that version removes what a
+killed one left. A release is immutable, so a half-written one under its
+final name would block its version for good.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import hashlib
 import io
 import json
+import logging
 import os
 import re
 import shlex
 import shutil
 import tarfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from thermal_odometry_cli.dataset.files import sha256_file
+from thermal_odometry_cli.dataset.files import fsync_dir, sha256_file
 from thermal_odometry_cli.dataset.schema import ENVIRONMENT_TITLES, MANIFEST_FILE, Manifest
-from thermal_odometry_cli.release.config import UNANSWERED, ReleaseConfig, ReleaseError
+from thermal_odometry_cli.release.config import (
+    UNANSWERED,
+    ReleaseConfig,
+    ReleaseError,
+    ReleaseVersionError,
+)
 
-VERSION_RE = re.compile(r"^\d+\.\d+\.\d+$")
+try:  # POSIX advisory locks; Windows has none, and there a single builder is assumed.
+    import fcntl
+except ImportError:  # pragma: no cover - exercised on Windows only
+    fcntl = None  # type: ignore[assignment]
+
+log = logging.getLogger(__name__)
+
+VERSION_RE = re.compile(r"[0-9]+\.[0-9]+\.[0-9]+")  # fullmatch: X.Y.Z, ASCII digits only
+TEMP_SUFFIX = ".building"
 DATA_DIR = "data"
 METADATA_FILES = ("README.md", "DATASHEET.md", "croissant.json", "CITATION.cff", "LICENSE")
 
@@ -387,7 +410,7 @@ class ReleaseResult:
     sha256: str  # of the archive
     bytes: int  # of the archive
     files: int  # listed in SHA256SUMS (every file of the directory but SHA256SUMS)
-    warnings: tuple[str, ...]  # release.toml's unanswered fields and unknown keys
+    warnings: tuple[str, ...]  # release.toml: defaulted version/licence, unanswered, unknown
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (``todo release --json``)."""
@@ -403,25 +426,47 @@ class ReleaseResult:
         }
 
 
+def temp_path(final: Path) -> Path:
+    """The temporary name ``final`` is built under, beside it: ``.NAME.building``."""
+    return final.with_name(f".{final.name}{TEMP_SUFFIX}")
+
+
 def build_release(data: Path, version: str | None, config_path: Path, out: Path) -> ReleaseResult:
     """Build ``out/NAME-VERSION/`` and its archive.
 
+    The directory, the archive and its ``.sha256`` appear under their final names only
+    once all three are complete: an interrupted build (Ctrl-C, an error) removes what it
+    wrote, and leftovers of a killed one are removed by the next build of that version
+    (logged as a warning).
+
+    Args:
+        data: The dataset directory.
+        version: ``--version`` (``None``: ``release.toml``'s).
+        config_path: The curator's ``release.toml``.
+        out: The folder the release is built in (created when missing).
+
     Returns:
         The release directory, the archive with its sha256 and size, and the warnings
-        about ``config_path`` (each unanswered question, each unknown key) for the
-        caller to show.
+        about ``config_path`` (a version or licence left at its default, each unanswered
+        question, each unknown key) for the caller to show.
 
     Raises:
-        ReleaseError: the dataset does not validate, the version is not X.Y.Z,
-            or this version exists already.
+        ReleaseVersionError: ``version`` is not X.Y.Z.
+        ReleaseError: the dataset does not validate, the config's version is not X.Y.Z,
+            this version exists already, or another build is writing to ``out``.
     """
     from thermal_odometry_cli.dataset.validate import validate_dataset
-    from thermal_odometry_cli.release.croissant import croissant
 
+    if version is not None and not VERSION_RE.fullmatch(version):
+        raise ReleaseVersionError(f"--version must be X.Y.Z (e.g. 1.0.0), got {version!r}")
     cfg = ReleaseConfig.read(config_path)
-    version = version or cfg.version
-    if not VERSION_RE.match(version):
-        raise ReleaseError(f"--version must be X.Y.Z, got {version!r}")
+    if version is None and not VERSION_RE.fullmatch(cfg.version):
+        raise ReleaseError(
+            f"{config_path}: version must be X.Y.Z (e.g. 1.0.0), got {cfg.version!r}; "
+            "correct it or give --version X.Y.Z"
+        )
+    version_given = version is not None
+    version = version if version is not None else cfg.version
     report = validate_dataset(data)
     if not report.ok():
         first = report.errors[0]
@@ -430,19 +475,111 @@ def build_release(data: Path, version: str | None, config_path: Path, out: Path)
             f"{first.message}); run `todo validate --data {shlex.quote(str(data))}`"
         )
     name = f"{cfg.name}-{version}"
-    target, archive = Path(out) / name, Path(out) / f"{name}.tar.gz"
-    if target.exists() or archive.exists():
-        raise ReleaseError(f"{target} exists already, not overwriting: releases are immutable")
-    f = _facts(Path(data))
-    tmp = Path(out) / f".{name}.building"
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    out = Path(out)
+    target, archive = out / name, out / f"{name}.tar.gz"
+    sums_file = archive.with_name(archive.name + ".sha256")
+    finals = (target, archive, sums_file)
+    out.mkdir(parents=True, exist_ok=True)
+    with _lock(out):
+        _refuse_existing(finals)
+        for p in map(temp_path, finals):
+            if _remove(p):
+                log.warning("removed %s, left by a `todo release` that did not finish", p)
+        moved: list[Path] = []
+        try:
+            f = _facts(Path(data))
+            files = _build_tree(cfg, f, version, Path(data), temp_path(target))
+            write_archive(temp_path(target), temp_path(archive), f.epoch, arcname=name)
+            digest = sha256_file(temp_path(archive))
+            _write_synced(temp_path(sums_file), f"{digest}  {archive.name}\n".encode())
+            for final in finals:
+                os.replace(temp_path(final), final)
+                moved.append(final)
+            fsync_dir(out)
+        except BaseException:
+            # Leave no final name behind (a release is immutable: a half-written one would
+            # block its version) and no temporary either.
+            for p in [*moved, *map(temp_path, finals)]:
+                _remove(p)
+            raise
+    warnings = (
+        *cfg.default_warnings(config_path, version_given=version_given),
+        *cfg.warnings(config_path, simulated=f.manifest.simulated),
+    )
+    return ReleaseResult(
+        version=version,
+        directory=target,
+        archive=archive,
+        sha256=digest,
+        bytes=archive.stat().st_size,
+        files=files,
+        warnings=warnings,
+    )
+
+
+def _refuse_existing(finals: tuple[Path, ...]) -> None:
+    existing = [p for p in finals if p.exists()]
+    if not existing:
+        return
+    message = f"{existing[0]} exists already, not overwriting: releases are immutable"
+    missing = [p.name for p in finals if p not in existing]
+    if missing:  # a build of the old todo that was interrupted, or files removed by hand
+        message += (
+            f"; the release is incomplete (no {', '.join(missing)}): if its build was interrupted, "
+            f"remove {' and '.join(str(p) for p in existing)} and build it again"
+        )
+    raise ReleaseError(message)
+
+
+@contextlib.contextmanager
+def _lock(out: Path) -> Iterator[None]:
+    """Hold ``out``'s lock (the folder's own), so one ``todo release`` at a time writes
+    there and a temporary found under the lock is a leftover, not another's work."""
+    if fcntl is None:  # pragma: no cover - Windows: a single builder is assumed
+        yield
+        return
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ReleaseError(
+                f"another `todo release` is writing to {out}; wait for it to finish"
+            ) from None
+        yield
+    finally:
+        os.close(fd)  # lets go of the lock
+
+
+def _remove(p: Path) -> bool:
+    """Remove a file or a directory tree if it is there; True if it was."""
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p)
+    elif p.exists() or p.is_symlink():
+        p.unlink()
+    else:
+        return False
+    return True
+
+
+def _write_synced(path: Path, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _build_tree(cfg: ReleaseConfig, f: Facts, version: str, data: Path, tmp: Path) -> int:
+    """Write the release directory at ``tmp``, every file fsynced; returns how many
+    files ``SHA256SUMS`` lists."""
+    from thermal_odometry_cli.release.croissant import croissant
+
     (tmp / DATA_DIR).mkdir(parents=True)
-    shutil.copy2(Path(data) / MANIFEST_FILE, tmp / DATA_DIR / MANIFEST_FILE)
+    shutil.copy2(data / MANIFEST_FILE, tmp / DATA_DIR / MANIFEST_FILE)
     for rel, _, _ in f.shards:
         dst = tmp / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(Path(data) / rel[len(DATA_DIR) + 1 :], dst)
+        shutil.copyfile(data / rel[len(DATA_DIR) + 1 :], dst)
     texts = {
         "README.md": card(cfg, f, version),
         "DATASHEET.md": datasheet(cfg, f, version),
@@ -457,29 +594,32 @@ def build_release(data: Path, version: str | None, config_path: Path, out: Path)
     files = sorted(p for p in tmp.rglob("*") if p.is_file())
     sums = "".join(f"{sha256_file(p)}  {p.relative_to(tmp).as_posix()}\n" for p in files)
     (tmp / "SHA256SUMS").write_text(sums, encoding="utf-8")
-    os.replace(tmp, target)
-    write_archive(target, archive, f.epoch)
-    digest = sha256_file(archive)
-    (archive.parent / (archive.name + ".sha256")).write_text(f"{digest}  {archive.name}\n")
-    return ReleaseResult(
-        version=version,
-        directory=target,
-        archive=archive,
-        sha256=digest,
-        bytes=archive.stat().st_size,
-        files=len(files),
-        warnings=tuple(cfg.warnings(config_path, simulated=f.manifest.simulated)),
-    )
+    for p in sorted(tmp.rglob("*"), reverse=True):  # files, then the folders holding them
+        if p.is_dir():
+            fsync_dir(p)
+        else:
+            with open(p, "rb") as fh:
+                os.fsync(fh.fileno())
+    fsync_dir(tmp)
+    return len(files)
 
 
-def write_archive(src: Path, archive: Path, epoch: int) -> None:
+def write_archive(src: Path, archive: Path, epoch: int, *, arcname: str | None = None) -> None:
     """A byte-reproducible tar.gz of ``src``: sorted names, fixed mtime, uid/gid 0, no
-    user names, normalised modes, PAX format, gzip without name or time."""
+    user names, normalised modes, PAX format, gzip without name or time.
+
+    Args:
+        src: The directory to archive.
+        archive: The file to write (fsynced; the caller renames it into place).
+        epoch: Every entry's mtime.
+        arcname: The top-level directory's name in the archive (default ``src.name``).
+    """
+    top = arcname or src.name
     entries = sorted(src.rglob("*"), key=lambda p: p.relative_to(src).as_posix())
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tar:
         for p in [src, *entries]:
-            arc = src.name if p == src else f"{src.name}/{p.relative_to(src).as_posix()}"
+            arc = top if p == src else f"{top}/{p.relative_to(src).as_posix()}"
             info = tarfile.TarInfo(arc)
             info.mtime = epoch
             info.uid = info.gid = 0
@@ -491,11 +631,11 @@ def write_archive(src: Path, archive: Path, epoch: int) -> None:
                 info.mode, info.size = 0o644, p.stat().st_size
                 with open(p, "rb") as fh:
                     tar.addfile(info, fh)
-    with (
-        open(archive, "wb") as raw,
-        gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0, compresslevel=9) as gz,
-    ):
-        gz.write(buf.getvalue())
+    with open(archive, "wb") as raw:
+        with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0, compresslevel=9) as gz:
+            gz.write(buf.getvalue())
+        raw.flush()
+        os.fsync(raw.fileno())
 
 
 def sha256_bytes(data: bytes) -> str:

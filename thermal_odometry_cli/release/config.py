@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.errors import ThermalOdometryError, UsageError
 
 RELEASE_FILE = "release.toml"
 UNANSWERED = "*Not answered by the curator (release.toml).*"
@@ -16,6 +16,18 @@ UNANSWERED = "*Not answered by the curator (release.toml).*"
 
 class ReleaseError(ThermalOdometryError):
     """A release that cannot be built or does not verify."""
+
+
+class ReleaseVersionError(ReleaseError, UsageError):
+    """``--version`` is not X.Y.Z (the CLI exits 2, like click's own usage errors)."""
+
+
+class NoSuchReleaseError(ReleaseError, UsageError):
+    """The path given to ``todo release verify`` is neither an archive nor a directory."""
+
+
+class DamagedArchiveError(ReleaseError):
+    """A release archive is truncated or corrupt: it cannot be read to its end."""
 
 
 TEMPLATE = """# release.toml: what only you, the curator, can say about this dataset.
@@ -58,6 +70,19 @@ maintenance = ""
 # Anything else a user should know?
 other = ""
 """
+
+
+# The fields a release takes from the defaults when the file does not set them, and what
+# to write instead: the release is still built, but the curator should know it carries a
+# version and a licence nobody chose (the template sets both; a hand-written file may not).
+DEFAULTED_HINTS: dict[str, str] = {
+    "version": 'write version = "X.Y.Z" or give --version X.Y.Z',
+    "license": 'write license = "..." with the SPDX identifier of the licence you choose '
+    '(license = "CC-BY-4.0" keeps this one)',
+}
+
+# Fields of ReleaseConfig that are not keys of the file.
+_NOT_KEYS = frozenset({"extra", "given"})
 
 
 # What to write for each field left empty, for the warning `todo release` gives about it,
@@ -109,6 +134,7 @@ class ReleaseConfig:
     maintenance: str = ""
     other: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    given: frozenset[str] = frozenset()  # the keys the file sets (see defaulted())
 
     def answer(self, name: str) -> str:
         """The curator's answer, or the unanswered marker."""
@@ -128,6 +154,31 @@ class ReleaseConfig:
 
         return [n for n in HINTS if empty(getattr(self, n)) and not (simulated and n == "consent")]
 
+    def defaulted(self, *, version_given: bool = False) -> list[str]:
+        """``version`` and ``license`` when the file does not set them and they keep the
+        defaults, which nobody chose for this dataset.
+
+        Args:
+            version_given: ``--version`` names the version, so it is chosen.
+        """
+        defaults = {f.name: f.default for f in fields(self)}
+        return [
+            n
+            for n in DEFAULTED_HINTS
+            if n not in self.given
+            and getattr(self, n) == defaults[n]
+            and not (n == "version" and version_given)
+        ]
+
+    def default_warnings(self, path: Path, *, version_given: bool = False) -> list[str]:
+        """One line per field of :meth:`defaulted`, naming the default the release uses
+        and what to write instead (the CLI prints them; the library never does)."""
+        return [
+            f"{path}: {n} is not set, so the release uses the default {n} = "
+            f'"{getattr(self, n)}"; {DEFAULTED_HINTS[n]}'
+            for n in self.defaulted(version_given=version_given)
+        ]
+
     def warnings(self, path: Path, *, simulated: bool = False) -> list[str]:
         """One line per unanswered field and per unknown key of the file at ``path``,
         each saying what to write (the CLI prints them; the library never does)."""
@@ -135,7 +186,7 @@ class ReleaseConfig:
             f"{path}: {n} is not answered; write {HINTS[n]}"
             for n in self.unanswered(simulated=simulated)
         ]
-        known = [f.name for f in fields(self) if f.name != "extra"]
+        known = [f.name for f in fields(self) if f.name not in _NOT_KEYS]
         for key in self.extra:
             close = difflib.get_close_matches(key, known, n=1)
             hint = f"did you mean {close[0]!r}?" if close else f"the fields are {', '.join(known)}"
@@ -157,7 +208,7 @@ class ReleaseConfig:
             ) from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise ReleaseError(f"{path} is not valid TOML: {e}") from None
-        known = {f.name for f in fields(cls)} - {"extra"}
+        known = {f.name for f in fields(cls)} - _NOT_KEYS
         kw: dict[str, Any] = {k: v for k, v in data.items() if k in known}
         for k, v in kw.items():
             if k == "authors":
@@ -168,7 +219,8 @@ class ReleaseConfig:
                 raise ReleaseError(f"{path}: {k} must be a string")
         if not str(kw.get("name", cls.name)).strip():
             raise ReleaseError(f"{path}: name must not be empty (the release is NAME-X.Y.Z)")
-        return cls(**kw, extra={k: v for k, v in data.items() if k not in known})
+        extra = {k: v for k, v in data.items() if k not in known}
+        return cls(**kw, extra=extra, given=frozenset(kw))
 
 
 def write_template(path: Path) -> Path:

@@ -2,17 +2,28 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import re
 import tarfile
 import tempfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 from thermal_odometry_cli.dataset.files import sha256_file
 from thermal_odometry_cli.release.build import DATA_DIR, METADATA_FILES
-from thermal_odometry_cli.release.config import ReleaseError
+from thermal_odometry_cli.release.config import (
+    DamagedArchiveError,
+    NoSuchReleaseError,
+    ReleaseError,
+)
+
+# What reading a truncated or corrupt .tar.gz raises: gzip's EOFError (cut short),
+# BadGzipFile (not gzip, CRC or length wrong), zlib.error (corrupt deflate data),
+# tarfile's errors (a damaged tar inside).
+_DAMAGED = (EOFError, gzip.BadGzipFile, zlib.error, tarfile.TarError)
 
 
 @dataclass
@@ -39,48 +50,86 @@ def safe_extract(archive: Path, target: Path) -> Path:
     """Extract ``archive`` into ``target``, refusing anything that could escape it.
 
     Raises:
+        DamagedArchiveError: the archive is truncated or corrupt.
         ReleaseError: an absolute path, a ``..``, a link, a device or another
-            special file, or more than one top-level directory.
+            special file, or more than one top-level directory; or the file
+            cannot be opened.
     """
     try:
+        # Decompress to the end first: tarfile stops at the tar's end marker and would
+        # never see a cut-off gzip trailer or a CRC that does not match.
+        with gzip.open(archive, "rb") as gz:
+            while gz.read(1 << 20):
+                pass
         tar = tarfile.open(archive, "r:gz")  # noqa: SIM115 - closed by the with below
-    except (tarfile.TarError, OSError) as e:
+    except _DAMAGED as e:
+        raise _damaged(archive, e) from None
+    except OSError as e:
         raise ReleaseError(f"{archive} is not a readable .tar.gz: {e}") from None
-    with tar:
-        members = tar.getmembers()
-        tops = set()
-        for m in members:
-            p = PurePosixPath(m.name)
-            if p.is_absolute() or m.name.startswith("/"):
-                raise ReleaseError(f"refusing {archive}: {m.name!r} is an absolute path")
-            if ".." in p.parts:
-                raise ReleaseError(f"refusing {archive}: {m.name!r} climbs out with '..'")
-            if m.issym() or m.islnk():
-                raise ReleaseError(f"refusing {archive}: {m.name!r} is a link")
-            if not (m.isfile() or m.isdir()):
-                raise ReleaseError(f"refusing {archive}: {m.name!r} is a device or special file")
-            tops.add(p.parts[0])
-        if len(tops) != 1:
-            raise ReleaseError(
-                f"refusing {archive}: it should hold one directory, not {sorted(tops)}"
-            )
-        tar.extractall(target, filter="data")
+    try:
+        with tar:
+            return _extract(archive, tar, target)
+    except tarfile.FilterError as e:  # the data filter refused a member: not damage
+        raise ReleaseError(f"refusing {archive}: {e}") from None
+    except _DAMAGED as e:  # sound gzip around a damaged tar
+        raise _damaged(archive, e) from None
+
+
+def _damaged(archive: Path, e: BaseException) -> DamagedArchiveError:
+    return DamagedArchiveError(
+        f"{archive} is a truncated or damaged .tar.gz ({str(e) or type(e).__name__}); "
+        "download or build it again"
+    )
+
+
+def _extract(archive: Path, tar: tarfile.TarFile, target: Path) -> Path:
+    members = tar.getmembers()
+    tops = set()
+    for m in members:
+        p = PurePosixPath(m.name)
+        if p.is_absolute() or m.name.startswith("/"):
+            raise ReleaseError(f"refusing {archive}: {m.name!r} is an absolute path")
+        if ".." in p.parts:
+            raise ReleaseError(f"refusing {archive}: {m.name!r} climbs out with '..'")
+        if m.issym() or m.islnk():
+            raise ReleaseError(f"refusing {archive}: {m.name!r} is a link")
+        if not (m.isfile() or m.isdir()):
+            raise ReleaseError(f"refusing {archive}: {m.name!r} is a device or special file")
+        tops.add(p.parts[0])
+    if len(tops) != 1:
+        raise ReleaseError(f"refusing {archive}: it should hold one directory, not {sorted(tops)}")
+    tar.extractall(target, filter="data")
     return target / tops.pop()
 
 
 def verify_release(path: Path) -> VerifyReport:
     """Check every sha256, the agreement of card, datasheet, Croissant and manifest, and
-    the data itself."""
+    the data itself.
+
+    Returns:
+        The report: a truncated or damaged archive is one of its problems.
+
+    Raises:
+        NoSuchReleaseError: ``path`` is neither a file nor a directory.
+        ReleaseError: the archive tries to escape its directory (see :func:`safe_extract`).
+    """
     path = Path(path)
     if path.is_file():
         # Extract into a fresh temporary directory, check there, and remove it.
         with tempfile.TemporaryDirectory(prefix="todo-verify-") as tmp:
-            report = _verify_tree(safe_extract(path, Path(tmp)))
+            try:
+                root = safe_extract(path, Path(tmp))
+            except DamagedArchiveError as e:  # a problem with the release, like a bad sha256
+                return VerifyReport(path, [str(e)])
+            report = _verify_tree(root)
         report.root = path
         return report
     if path.is_dir():
         return _verify_tree(path)
-    raise ReleaseError(f"no release at {path}")
+    raise NoSuchReleaseError(
+        f"no release at {path}: give a NAME-X.Y.Z.tar.gz archive or a NAME-X.Y.Z directory "
+        "(`todo release` builds both in dist/)"
+    )
 
 
 def _verify_tree(root: Path) -> VerifyReport:

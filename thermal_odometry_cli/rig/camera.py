@@ -26,12 +26,21 @@ from typing import Any
 
 import numpy as np
 
-from thermal_odometry_cli.dataset.schema import COLS, PIXELS, ROWS
 from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.mlx90640 import (
+    BAUD_CODES,
+    BOARD_REFRESH_CODES,
+    COLS,
+    FRAME_HEADER,
+    PAYLOAD_LENGTH,
+    PIXELS,
+    ROWS,
+    frame_transfer_s,
+)
+from thermal_odometry_cli.mlx90640 import BAUD_RATES as BAUD_RATES
+from thermal_odometry_cli.mlx90640 import FRAME_BYTES as FRAME_BYTES
 
-HEADER = b"\x5a\x5a\x02\x06"
-FRAME_BYTES = 1544
-PAYLOAD_LENGTH = 0x0602
+HEADER = FRAME_HEADER
 _WORDS = 2 + PIXELS + 1  # header, length, pixels, Ta: the words the checksum sums
 
 
@@ -185,9 +194,8 @@ class FrameParser:
 
 # --- the board's commands and the driver --------------------------------------
 
-BAUD_RATES = (460800, 115200, 9600)
-_BAUD_CODES = {9600: 0x01, 115200: 0x02, 460800: 0x03}
-_REFRESH_CODES = {0.5: 0x00, 1.0: 0x01, 2.0: 0x02, 4.0: 0x03, 8.0: 0x04}
+_BAUD_CODES = BAUD_CODES
+_REFRESH_CODES = BOARD_REFRESH_CODES
 
 
 class CameraError(ThermalOdometryError):
@@ -342,7 +350,7 @@ def detect_baud(url: str, timeout: float = 1.5) -> int:
         try:
             parser = FrameParser()
             # At least 2.5 frames' time: one frame takes 1.6 s at 9600 baud.
-            deadline = time.monotonic() + max(timeout, 2.5 * FRAME_BYTES * 10 / baud)
+            deadline = time.monotonic() + max(timeout, frame_transfer_s(baud, frames=2.5))
             while time.monotonic() < deadline:
                 if parser.feed(ser.read(4096)):
                     return baud

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from thermal_odometry_cli.dataset.schema import NO_SEGMENT
+from thermal_odometry_cli.mlx90640 import GY_BAUD, frame_transfer_s
 from thermal_odometry_cli.rig.servo import Status
 from thermal_odometry_cli.rig.sweep import PHASE_CODES, SweepPlan, command
-from thermal_odometry_cli.sim.servo import ServoParams
+from thermal_odometry_cli.servo_spec import ServoParams
 
 CONSTANT = PHASE_CODES.index("C")
 
@@ -43,7 +44,7 @@ class Latency:
         settle_s: Constant commanded speed needed before the servo's own speed is.
     """
 
-    transfer_s: float = 1544 * 10 / 460800
+    transfer_s: float = frame_transfer_s(GY_BAUD)
     lag_s: float = ServoParams().lag_s
     settle_s: float = ServoParams().settle_s
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from thermal_odometry_cli.errors import ThermalOdometryError
 
@@ -15,6 +15,10 @@ class PortInfo:
     description: str
     kind: str  # "camera", "servo" or "unknown"
     detail: str
+
+    def to_dict(self) -> dict[str, str]:
+        """The port as ``todo rig ports --json`` prints it."""
+        return asdict(self)
 
 
 def probe(device: str, timeout: float = 1.0) -> tuple[str, str]:

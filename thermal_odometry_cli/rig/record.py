@@ -3,16 +3,11 @@
 The recorder configures both devices, queues the sweep plan on the controller
 (``LIMITS``, ``HOME``, one ``PLAN`` per speed step, ``RUN``), then reads frames
 and status lines side by side. Each frame is placed on the controller's clock
-(a linear fit of the status lines' millisecond clock against their arrival),
-numbered by its time slot since ``RUN`` (so a gap shows as missing indices),
-labelled by :func:`thermal_odometry_cli.rig.labels.label_frames` once the
-status lines covering its exposure have arrived, and appended through the
-crash-safe writer.
-
-Timestamps are the frames' arrival on the rig's clock: the host clock at RUN
-plus the controller-clock time since. With a real rig the two clocks run at
-the same rate; with the emulated rig at ``--speedup`` they do not, and the
-controller's is the one the frames were taken on.
+(:class:`_Clock`), numbered by its time slot since ``RUN`` (:class:`_Numbering`;
+a gap shows as missing indices), labelled by
+:func:`thermal_odometry_cli.rig.labels.label_frames` once the status lines
+covering its exposure have arrived, and appended through the crash-safe writer.
+The design, and why: docs/hardware.md, "How frames are numbered and recorded".
 """
 
 from __future__ import annotations
@@ -31,7 +26,7 @@ from thermal_odometry_cli.dataset.schema import LENSES_DEG, FrameBatch, SensorCo
 from thermal_odometry_cli.dataset.writer import AcquisitionWriter
 from thermal_odometry_cli.errors import ThermalOdometryError
 from thermal_odometry_cli.rig.camera import AUTO_MODE, CameraError, GYCamera, refresh_command
-from thermal_odometry_cli.rig.labels import Latency, label_frames, status_arrays
+from thermal_odometry_cli.rig.labels import Latency, StatusArrays, label_frames, status_arrays
 from thermal_odometry_cli.rig.servo import ServoController, ServoError, Status
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
 
@@ -119,6 +114,82 @@ class _Clock:
         # Lines arrive late, never early: the status that came fastest fixes the offset.
         offset = float(np.max(c - rate * (h - h[0])))
         return np.asarray(offset + rate * (np.asarray(host_s) - h[0]))
+
+
+_Pending = tuple[int, float, np.ndarray, int]  # (index, ctrl arrival s, pixels, ta)
+
+
+class _Numbering:
+    """Frame indices since RUN, from the frames' arrivals on the controller's clock.
+
+    Frame k arrives at ``t_ref`` + k periods or later (reads are late, never
+    early); see docs/hardware.md, "How frames are numbered and recorded".
+    Numbered frames wait in ``pending`` until the status lines covering their
+    exposure have arrived.
+    """
+
+    def __init__(self, run_s: float, period: float, transfer_s: float) -> None:
+        self.run_s = run_s
+        self.period = period
+        self.transfer_s = transfer_s
+        self.nominal = run_s + period + transfer_s  # frame 0's arrival, if exposed at RUN
+        self.t_ref: float | None = None  # set by the first frame exposed after RUN
+        self.anchors: deque[float] = deque(maxlen=64)
+        self.pending: list[_Pending] = []
+        self.last_index = -1  # the last index appended to the writer
+
+    def number(self, arrival_ctrl: float) -> int | None:
+        """The frame's index since RUN (a gap in the indices is a dropped frame).
+
+        Returns:
+            The index, or None for a frame exposed before RUN.
+        """
+        period = self.period
+        if self.t_ref is None:
+            start = arrival_ctrl - self.transfer_s - period
+            if start < self.run_s - period / 2:
+                return None  # exposed before RUN
+            self.t_ref = self.nominal
+        k = own = round((arrival_ctrl - self.t_ref) / period)
+        pending = self.pending
+        prev = pending[-1][0] if pending else self.last_index
+        if k <= prev:
+            # Two frames in one slot: the earlier one, read late, gets its slot back.
+            if (
+                pending
+                and (len(pending) < 2 or pending[-2][0] < pending[-1][0] - 1)
+                and (pending[-1][0] - 1 > self.last_index)
+            ):
+                pending[-1] = (pending[-1][0] - 1, *pending[-1][1:])
+                k = max(k, pending[-1][0] + 1)
+            else:
+                k = prev + 1
+        if k == own:
+            self.anchors.append(arrival_ctrl - k * period)
+            self.t_ref = max(self.nominal - period / 4, float(np.median(self.anchors)))
+        return k
+
+    def take_ready(self, latest_s: float, done: bool) -> list[_Pending]:
+        """Take the pending frames whose exposure the status lines up to ``latest_s`` cover.
+
+        Args:
+            latest_s: The latest status line's time on the controller's clock.
+            done: The plan is over: take every pending frame.
+        """
+        assert self.t_ref is not None
+        n = 0
+        while n < len(self.pending) and (
+            done
+            or self.t_ref + self.pending[n][0] * self.period - self.transfer_s + 0.04 <= latest_s
+        ):
+            n += 1
+        ready, self.pending = self.pending[:n], self.pending[n:]
+        return ready
+
+    def exposure_start(self, idx: np.ndarray) -> np.ndarray:
+        """When the exposures of slots ``idx`` began, on the controller's clock."""
+        assert self.t_ref is not None
+        return np.asarray(self.t_ref + idx * self.period - self.transfer_s - self.period)
 
 
 def _plan(config: RecordConfig, fps: float, speeds: tuple[float, ...]) -> SweepPlan:
@@ -277,63 +348,24 @@ def _run(
     bar: Any,
     fps: float,
 ) -> RecordResult:
+    """Run the plan and record its frames until it ends (or ``frames`` are numbered)."""
     lat = config.latency
     period = 1.0 / fps
     run_ms = servo.run()
     run_s = run_ms / 1000
     clock = _Clock()
+    numbering = _Numbering(run_s, period, lat.transfer_s)
     recent: deque[Status] = deque(maxlen=10 * 50)
-    pending: list[tuple[int, float, np.ndarray, int]] = []  # (index, ctrl arrival s, pixels, ta)
     host_at_run: int | None = None
-    base_index = writer._next_index
-    last_index = -1
+    base_index = writer.next_frame_index
     reconnects = 0
     started = time.monotonic()
     last_status = time.monotonic()
     step_ends = np.cumsum([n for _, n in plan.steps()])
     shown_step = 0
     end_s = run_s + plan.duration_s if config.frames is None else run_s + config.frames * period
-
-    # Frame numbering against an anchor: frame k arrives at t_ref + k periods, or
-    # later (reads are late, never early). t_ref is the median of the recent
-    # anchors (arrival - k periods) of frames numbered by their own arrival time,
-    # not their minimum nor a low quantile: a frame read more than half a period
-    # late takes the next slot and leaves an anchor up to half a period early;
-    # a low quantile of the anchors follows a handful of those, so that ordinary
-    # jitter then numbers every later frame one slot ahead (seen under full CPU
-    # load). The median needs half of the last 64 frames to be that late.
-    t_ref: float | None = None
-    nominal = run_s + period + lat.transfer_s  # frame 0's arrival, if exposed at RUN
-    anchors: deque[float] = deque(maxlen=64)
     early: list[Any] = []  # frames read before the clock fit is ready
     seg_base = _next_segment(config, writer)
-
-    def number(arrival_ctrl: float) -> int | None:
-        """The frame's index since RUN (a gap in the indices is a dropped frame)."""
-        nonlocal t_ref
-        if t_ref is None:
-            start = arrival_ctrl - lat.transfer_s - period
-            if start < run_s - period / 2:
-                return None  # exposed before RUN
-            t_ref = nominal
-        k = own = round((arrival_ctrl - t_ref) / period)
-        prev = pending[-1][0] if pending else last_index
-        if k <= prev:
-            # Two frames in one slot: the earlier one was read late and took the
-            # next slot; give it back if it is still waiting to be labelled.
-            if (
-                pending
-                and (len(pending) < 2 or pending[-2][0] < pending[-1][0] - 1)
-                and (pending[-1][0] - 1 > last_index)
-            ):
-                pending[-1] = (pending[-1][0] - 1, *pending[-1][1:])
-                k = max(k, pending[-1][0] + 1)
-            else:
-                k = prev + 1
-        if k == own:
-            anchors.append(arrival_ctrl - k * period)
-            t_ref = max(nominal - period / 4, float(np.median(anchors)))
-        return k
 
     while True:
         got = servo.poll()
@@ -347,13 +379,7 @@ def _run(
                 bar.update(step - shown_step)
                 shown_step = step
         elif time.monotonic() - last_status > config.servo_timeout_s:
-            with contextlib.suppress(ServoError):
-                servo.home()
-            raise ServoError(
-                f"the servo controller on {config.servo} stopped answering; the recording "
-                f"was stopped (and the servo commanded home). {writer.frames_written} frames "
-                f"are saved in {writer.record.id}: continue with --resume"
-            )
+            raise _servo_silent(config, servo, writer)
         try:
             frames = camera.read(0.02)
         except CameraError as e:
@@ -373,52 +399,29 @@ def _run(
                 # A resumed acquisition's clock goes on after its last frame.
                 host_at_run = max(host_at_run, writer.last_timestamp_ns or 0)
             for f, a in zip(frames, arrivals, strict=True):
-                k = number(float(a))
+                k = numbering.number(float(a))
                 if k is not None and (config.frames is None or k < config.frames):
-                    pending.append((k, float(a), f.pixels, f.ta))
+                    numbering.pending.append((k, float(a), f.pixels, f.ta))
         # Label what the status lines already cover (exposures placed by index).
-        if pending and recent and t_ref is not None:
+        if numbering.pending and recent and numbering.t_ref is not None:
             latest = recent[-1].ms / 1000
-            done = latest > end_s + 0.2
-            n_ready = 0
-            while n_ready < len(pending) and (
-                done or t_ref + pending[n_ready][0] * period - lat.transfer_s + 0.04 <= latest
-            ):
-                n_ready += 1
-            ready, pending = pending[:n_ready], pending[n_ready:]
+            ready = numbering.take_ready(latest, done=latest > end_s + 0.2)
             if ready:
-                idx = np.array([p[0] for p in ready])
-                exposure = t_ref + idx * period - lat.transfer_s - period
-                status = status_arrays(list(recent), run_ms)
-                labels = label_frames(status, exposure - run_s, period, lat)
-                writer.append(
-                    FrameBatch(
-                        pixels=np.stack([p[2] for p in ready]),
-                        # The frame's arrival on the rig clock, from its index: measured
-                        # arrivals are only as good as the host's reads (bursts, jitter).
-                        timestamp_ns=(host_at_run or 0)
-                        + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
-                        sensor_temp=np.array([p[3] for p in ready]),
-                        speed_dps=labels.speed_dps,
-                        angle_deg=labels.angle_deg,
-                        segment_id=np.where(
-                            labels.segment_id >= 0, labels.segment_id + seg_base, -1
-                        ).astype(np.int32),
-                        frame_index=base_index + idx,
-                    )
+                _append(
+                    writer,
+                    ready,
+                    numbering,
+                    status_arrays(list(recent), run_ms),
+                    lat,
+                    host_at_run=host_at_run or 0,
+                    first_index=base_index,
+                    first_segment=seg_base,
                 )
-                last_index = int(idx[-1])
         writer.poll()
-        elapsed = time.monotonic() - started
-        st = camera.parser.stats
-        bar.set_postfix_str(
-            f"{writer.frames_written + writer.frames_buffered} frames, "
-            f"{(writer.frames_written + writer.frames_buffered) / max(elapsed, 1e-9):.1f} fps, "
-            f"{st.bad_checksums} bad, {st.resyncs} resyncs"
-        )
+        _show_rate(bar, writer, camera, time.monotonic() - started)
         if recent and recent[-1].ms / 1000 > end_s + 0.2:
             break  # the plan is done; what was pending has just been written
-        if config.frames is not None and last_index + 1 >= config.frames:
+        if config.frames is not None and numbering.last_index + 1 >= config.frames:
             break
     bar.update(len(step_ends) - shown_step)
     st = camera.parser.stats
@@ -426,11 +429,74 @@ def _run(
     return RecordResult(
         acquisition_id=writer.record.id,
         frames=n,
-        dropped=max(0, last_index + 1 - n),
+        dropped=max(0, numbering.last_index + 1 - n),
         bad_checksums=st.bad_checksums,
         resyncs=st.resyncs,
         reconnects=reconnects,
         seconds=time.monotonic() - started,
+    )
+
+
+def _append(
+    writer: AcquisitionWriter,
+    ready: list[_Pending],
+    numbering: _Numbering,
+    status: StatusArrays,
+    lat: Latency,
+    *,
+    host_at_run: int,
+    first_index: int,
+    first_segment: int,
+) -> None:
+    """Label numbered frames from the status lines and append them to the writer.
+
+    Args:
+        host_at_run: The host clock at RUN (ns): the origin of the timestamps.
+        first_index: The index of this session's frame 0 (after a resumed
+            acquisition's frames).
+        first_segment: This session's first segment id (likewise).
+    """
+    period = numbering.period
+    idx = np.array([p[0] for p in ready])
+    labels = label_frames(status, numbering.exposure_start(idx) - numbering.run_s, period, lat)
+    writer.append(
+        FrameBatch(
+            pixels=np.stack([p[2] for p in ready]),
+            # The arrival on the rig clock from the index, free of the host's read jitter.
+            timestamp_ns=host_at_run
+            + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
+            sensor_temp=np.array([p[3] for p in ready]),
+            speed_dps=labels.speed_dps,
+            angle_deg=labels.angle_deg,
+            segment_id=np.where(
+                labels.segment_id >= 0, labels.segment_id + first_segment, -1
+            ).astype(np.int32),
+            frame_index=first_index + idx,
+        )
+    )
+    numbering.last_index = int(idx[-1])
+
+
+def _servo_silent(
+    config: RecordConfig, servo: ServoController, writer: AcquisitionWriter
+) -> ServoError:
+    """Command the servo home (in case it still listens); the error that stops the recording."""
+    with contextlib.suppress(ServoError):
+        servo.home()
+    return ServoError(
+        f"the servo controller on {config.servo} stopped answering; the recording "
+        f"was stopped (and the servo commanded home). {writer.frames_written} frames "
+        f"are saved in {writer.record.id}: continue with --resume"
+    )
+
+
+def _show_rate(bar: Any, writer: AcquisitionWriter, camera: GYCamera, elapsed: float) -> None:
+    """Frames so far, their rate and the link's errors, beside the progress bar."""
+    st = camera.parser.stats
+    bar.set_postfix_str(
+        f"{writer.frames_written + writer.frames_buffered} frames, "
+        f"{(writer.frames_written + writer.frames_buffered) / max(elapsed, 1e-9):.1f} fps, "
+        f"{st.bad_checksums} bad, {st.resyncs} resyncs"
     )
 
 

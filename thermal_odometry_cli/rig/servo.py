@@ -34,12 +34,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.servo_spec import SERVO_BAUD
 
 log = logging.getLogger(__name__)
 
 PROTOCOL_VERSION = 1
-SERVO_BAUD = 115200
-STATUS_HZ = 50
 PHASES = {"I": "idle", "A": "accelerating", "C": "constant", "D": "decelerating"}
 
 

@@ -35,29 +35,30 @@ from pathlib import Path
 
 import numpy as np
 
-from thermal_odometry_cli.rig.camera import HEADER, encode_frames
+from thermal_odometry_cli.errors import SimulationError
+from thermal_odometry_cli.mlx90640 import BAUD_CODES, BOARD_REFRESH_CODES, FRAME_HEADER, GY_BAUD
+from thermal_odometry_cli.rig.camera import encode_frames
 from thermal_odometry_cli.rig.servo import (
     PROTOCOL_VERSION,
-    STATUS_HZ,
     ProtocolError,
     Status,
     format_line,
     parse_line,
 )
 from thermal_odometry_cli.rig.sweep import PHASE_CODES, SweepError, SweepPlan, command
+from thermal_odometry_cli.servo_spec import HOME_SPEED_DPS, STATUS_HZ, ServoParams
 from thermal_odometry_cli.sim.scene import build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams
-from thermal_odometry_cli.sim.servo import ServoParams, ServoTrace, simulate_servo
+from thermal_odometry_cli.sim.servo import ServoTrace, simulate_servo
 
 log = logging.getLogger(__name__)
 
-CAMERA_BAUDS = {0x01: 9600, 0x02: 115200, 0x03: 460800}
-REFRESH_CODES = {0x00: 0.5, 0x01: 1.0, 0x02: 2.0, 0x03: 4.0, 0x04: 8.0}
+CAMERA_BAUDS = {code: baud for baud, code in BAUD_CODES.items()}
+REFRESH_CODES = {code: fps for fps, code in BOARD_REFRESH_CODES.items()}
 TERMIOS_BAUDS = {
     getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800)
 }
 FIRMWARE = "1.0.0-emulated"
-HOME_SPEED_DPS = 30.0
 MAX_STEPS = 32  # the firmware's queue
 
 
@@ -164,6 +165,11 @@ class EmulatedRig:
         faults: Faults to inject.
         directory: Where the ``camera`` and ``servo`` links go (default: a new
             temporary directory).
+
+    Raises:
+        SimulationError: an environment the simulator has no model of, or
+            ``speedup`` not > 0.
+        SensorError: a sensor setting that is NaN or infinite.
     """
 
     def __init__(
@@ -181,9 +187,9 @@ class EmulatedRig:
 
         self.world_spec = world or RigWorld()
         if self.world_spec.environment not in ENVIRONMENTS:
-            raise ValueError(f"the simulator has no model of {self.world_spec.environment!r}")
+            raise SimulationError(f"the simulator has no model of {self.world_spec.environment!r}")
         if not speedup > 0:
-            raise ValueError("speedup must be > 0")
+            raise SimulationError("speedup must be > 0")
         self.speedup = speedup
         self.sensor = sensor or SensorParams()
         self.servo_params = servo or ServoParams()
@@ -212,7 +218,7 @@ class EmulatedRig:
         self._t0 = 0.0
         self.failed = False
         # Camera board state.
-        self.camera_baud = 460800
+        self.camera_baud = GY_BAUD
         self.fps = self.sensor.fps
         self.auto_mode = True
         self.emissivity = 95
@@ -392,7 +398,7 @@ class EmulatedRig:
                 self.emissivity = arg
             elif cmd == 0x55:
                 self._camera.write(
-                    HEADER[:2] + bytes([self.emissivity, (0xB4 + self.emissivity) & 0xFF])
+                    FRAME_HEADER[:2] + bytes([self.emissivity, (0xB4 + self.emissivity) & 0xFF])
                 )
 
     # -- the servo controller --

@@ -45,12 +45,14 @@ from thermal_odometry_cli.dataset.schema import (
 )
 from thermal_odometry_cli.dataset.writer import AcquisitionWriter, WriterConfig
 from thermal_odometry_cli.errors import AcquisitionExistsError, ThermalOdometryError
+from thermal_odometry_cli.errors import SimulationError as SimulationError
 from thermal_odometry_cli.rig.camera import decode_frames, encode_frames
 from thermal_odometry_cli.rig.labels import Latency, label_frames, plan_status
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
+from thermal_odometry_cli.servo_spec import ServoParams
 from thermal_odometry_cli.sim.scene import build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams
-from thermal_odometry_cli.sim.servo import ServoParams, simulate_servo
+from thermal_odometry_cli.sim.servo import simulate_servo
 
 log = logging.getLogger(__name__)
 
@@ -78,10 +80,6 @@ PRESETS: dict[str, dict[str, list[int]]] = {
     # Every environment and three garden folds in under 3,000 frames, for tests.
     "tiny": {"lab": [480], "dining": [480], "kitchen": [480], "garden": [480] * 3},
 }
-
-
-class SimulationError(ThermalOdometryError):
-    """The simulator cannot run with these settings."""
 
 
 class SimulationInterrupted(KeyboardInterrupt):

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from thermal_odometry_cli.errors import SimulationError
+
 AZ_STEP_DEG = 0.25
 EL_MAX_DEG = 40.0
 AZ_CELLS = round(360 / AZ_STEP_DEG)
@@ -295,7 +297,7 @@ def build_world(environment: str, layout_seed: int, acquisition_seed: int) -> Wo
         acquisition_seed: Fixes where the camera stands, when, and the people.
 
     Raises:
-        ValueError: for an environment the simulator has no model of.
+        SimulationError: for an environment the simulator has no model of.
     """
     rng = np.random.default_rng(acquisition_seed)
     layout = np.random.default_rng(layout_seed)
@@ -307,7 +309,7 @@ def build_world(environment: str, layout_seed: int, acquisition_seed: int) -> Wo
     elif environment == "garden":
         pano = _garden(rng, layout, p)
     else:
-        raise ValueError(f"the simulator has no model of environment {environment!r}")
+        raise SimulationError(f"the simulator has no model of environment {environment!r}")
     # Seated people are part of the panorama; walking ones are movers.
     seated = rng.integers(0, p.people + 1)
     for _ in range(seated):

@@ -18,6 +18,10 @@ What it models, each from the datasheet or the board's manual
   minutes) and then wanders slowly; its drift leaks into the readings a little.
 - **Output.** Quantised to 0.01 degC and clamped to -40..300 degC; the
   board's bytes are produced by :func:`thermal_odometry_cli.rig.camera.encode_frames`.
+
+The hardware's facts (lenses, refresh rates, the datasheet's noise, readout
+patterns, the frame's transfer time) live in :mod:`thermal_odometry_cli.mlx90640`;
+this module is the model built on them.
 """
 
 from __future__ import annotations
@@ -29,26 +33,22 @@ from typing import Any
 
 import numpy as np
 
-from thermal_odometry_cli.dataset.schema import (
+from thermal_odometry_cli.errors import SensorError
+from thermal_odometry_cli.mlx90640 import (
     COLS,
+    GY_BAUD,
     LENSES_DEG,
     PIXEL_MAX_C,
     PIXEL_MIN_C,
-    REFRESH_RATES_HZ,
     ROWS,
+    frame_transfer_s,
+    lens_problem,
+    reading_pattern_problem,
+    refresh_problem,
 )
+from thermal_odometry_cli.mlx90640 import NOISE_RMS_C as NOISE_RMS_C
+from thermal_odometry_cli.mlx90640 import subpage_mask as subpage_mask
 from thermal_odometry_cli.sim.scene import AZ_CELLS, AZ_STEP_DEG, World, elevations
-
-# Datasheet Fig. 19 (read off the graph), RMS temporal noise in degC per refresh setting.
-NOISE_RMS_C: dict[str, dict[float, float]] = {
-    "BAA": dict(
-        zip(REFRESH_RATES_HZ, (0.10, 0.13, 0.18, 0.25, 0.36, 0.52, 0.73, 1.04), strict=True)
-    ),
-    "BAB": dict(zip(REFRESH_RATES_HZ, (0.18, 0.25, 0.35, 0.48, 0.68, 0.98, 1.4, 2.0), strict=True)),
-}
-
-GY_BAUD = 460800
-FRAME_BITS = 1544 * 10  # 8N1: 10 bits per byte on the wire
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,12 @@ class SensorParams:
         ta_wander_c: RMS of Ta's slow random walk over one minute.
         ta_leak: Fraction of Ta's deviation from its settled value that shows in readings.
         latency_jitter_s: Spread of the host's arrival timestamps.
+
+    Raises:
+        SensorError: a lens, refresh rate or readout pattern the MLX90640 does
+            not have (checked by :mod:`thermal_odometry_cli.mlx90640`), or a
+            noise setting out of range. Non-finite numbers are refused by
+            :class:`Camera` (and ``SimulateConfig``), not here.
     """
 
     lens: str = "BAB"
@@ -83,14 +89,16 @@ class SensorParams:
     latency_jitter_s: float = 0.002
 
     def __post_init__(self) -> None:
-        if self.lens not in LENSES_DEG:
-            raise ValueError(f"lens must be one of {sorted(LENSES_DEG)}, got {self.lens!r}")
-        if self.refresh_hz not in REFRESH_RATES_HZ:
-            raise ValueError(f"refresh_hz must be one of {REFRESH_RATES_HZ}")
-        if self.reading_pattern not in ("chess", "interleaved"):
-            raise ValueError("reading_pattern must be 'chess' or 'interleaved'")
+        for check, value in (
+            (lens_problem, self.lens),
+            (refresh_problem, self.refresh_hz),
+            (reading_pattern_problem, self.reading_pattern),
+        ):
+            problem = check(value)
+            if problem is not None:
+                raise SensorError(problem)
         if self.noise_scale < 0 or self.corner_noise_gain < 1:
-            raise ValueError("noise_scale must be >= 0 and corner_noise_gain >= 1")
+            raise SensorError("noise_scale must be >= 0 and corner_noise_gain >= 1")
 
     @property
     def fov_deg(self) -> tuple[float, float]:
@@ -118,16 +126,17 @@ class SensorParams:
     @property
     def transfer_s(self) -> float:
         """Time to send one frame over the serial line at 460800 baud."""
-        return FRAME_BITS / GY_BAUD
+        return frame_transfer_s(GY_BAUD)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def subpage_mask(pattern: str) -> np.ndarray:
-    """(24, 32) bool: True where a pixel belongs to subpage 1."""
-    r, c = np.mgrid[0:ROWS, 0:COLS]
-    return np.asarray(((r + c) % 2 == 1) if pattern == "chess" else (r % 2 == 1))
+def _require_finite(params: SensorParams) -> None:
+    """Refuse NaN and infinities: ``nan`` passes every ``<`` check and poisons the frames."""
+    for name, v in params.to_dict().items():
+        if isinstance(v, int | float) and not isinstance(v, bool) and not math.isfinite(v):
+            raise SensorError(f"sensor.{name} must be a finite number, got {v!r}")
 
 
 def noise_gain(corner_gain: float) -> np.ndarray:
@@ -157,11 +166,15 @@ class Camera:
             draws are keyed by its frame number, so a frame comes out the same
             whether it is rendered alone (the emulated camera) or in a batch
             (``todo simulate``).
+
+    Raises:
+        SensorError: a setting of ``params`` is NaN or infinite.
     """
 
     def __init__(
         self, params: SensorParams, world: World, sensor_seed: int, noise_seed: int
     ) -> None:
+        _require_finite(params)
         self.params = params
         self.world = world
         self.noise_seed = noise_seed

@@ -8,7 +8,9 @@ a critically damped second-order system of natural frequency
 staircase, leaving a small 50 Hz velocity ripple, as real servos do.
 
 The true angle is computed on a 1 kHz grid; the camera model samples it at
-exposure boundaries and the labels are derived from it.
+exposure boundaries and the labels are derived from it. The servo's parameters
+(:class:`~thermal_odometry_cli.servo_spec.ServoParams`) are the hardware's
+facts and live in ``servo_spec.py``.
 """
 
 from __future__ import annotations
@@ -19,33 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from thermal_odometry_cli.rig.sweep import SweepError, SweepPlan
-
-
-@dataclass(frozen=True)
-class ServoParams:
-    """A positional hobby servo (defaults: MG996R-like, with a small camera on it).
-
-    Attributes:
-        range_deg: Mechanical range.
-        max_speed_dps: Fastest it turns (MG996R: about 0.17 s / 60 deg).
-        bandwidth_hz: Natural frequency of its position loop.
-        update_hz: Rate of position pulses from the controller.
-    """
-
-    range_deg: float = 180.0
-    max_speed_dps: float = 350.0
-    bandwidth_hz: float = 6.0
-    update_hz: float = 50.0
-
-    @property
-    def lag_s(self) -> float:
-        """Mean delay of the response behind the command (ZOH + second order)."""
-        return 0.5 / self.update_hz + 2.0 / (2 * math.pi * self.bandwidth_hz)
-
-    @property
-    def settle_s(self) -> float:
-        """Time after a change of speed until the velocity is within 0.1% again."""
-        return 0.5 / self.update_hz + 9.2 / (2 * math.pi * self.bandwidth_hz)
+from thermal_odometry_cli.servo_spec import ServoParams as ServoParams
 
 
 @dataclass

@@ -44,7 +44,7 @@ import numpy as np
 
 def mirror_dims(reading_pattern: str) -> tuple[int, ...]:
     """The image axes to flip so that the subpages stay where they are."""
-    from thermal_odometry_cli.sim.sensor import subpage_mask
+    from thermal_odometry_cli.mlx90640 import subpage_mask
 
     mask = subpage_mask(reading_pattern)
     for dims in ((-1,), (-2, -1)):

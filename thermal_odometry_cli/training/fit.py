@@ -1,28 +1,14 @@
 """``todo train``: the paper's recipe, one run directory per fold.
 
 Adam (lr 1e-3), batch 32, 40 epochs, the reverse Huber loss, target speed /
-200, a fixed seed. The windows of the training acquisitions live in memory as
-one tensor; each epoch draws a permutation from a seeded generator and slices
-batches out of it, with no per-sample Python work and no DataLoader.
-
-``device`` picks the CPU or a CUDA GPU (``auto``: CUDA when torch sees one);
-the permutation is always drawn on the CPU, so a run sees the same batches on
-every device. ``precision="bf16"`` trains under bfloat16 autocast (AMX on
-recent x86 CPUs, tensor cores on GPUs): faster, but not the paper's numerics,
-so it is part of the recipe and off by default.
-
-A run directory holds ``checkpoint.pt`` (weights, optimiser and generator
-state: written atomically after every epoch, loaded with
-``torch.load(weights_only=True)``, so loading never runs code) and
-``run.json`` (the full config, the normalisation, the data fingerprint, the
-per-epoch losses, the package version).
+200, a fixed seed; how the loop is built and why: docs/training.md. The run
+directory's files are read and written by :mod:`thermal_odometry_cli.model.checkpoint`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -32,30 +18,32 @@ from pathlib import Path
 from typing import Any
 
 from thermal_odometry_cli import __version__
-from thermal_odometry_cli.dataset.files import atomic_write, atomic_write_text
 from thermal_odometry_cli.dataset.schema import Manifest
-from thermal_odometry_cli.errors import ThermalOdometryError
+from thermal_odometry_cli.model.checkpoint import (
+    CHECKPOINT_FILE,
+    RUN_FILE,
+    TrainingError,
+    fingerprint,
+    load_checkpoint,
+    read_run_info,
+    run_dir,
+    save_checkpoint,
+    write_run_info,
+)
 from thermal_odometry_cli.training.augment import Augmenter
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_FILE = "checkpoint.pt"
-RUN_FILE = "run.json"
 NF_MIN_REASON = (
     "--nf must be at least 2: the speed is read from how the scene moves between "
     "frames, and a single frame holds none of that (only its motion blur); the "
     "phase-correlation baseline beside every evaluation needs two frames too"
 )
-CHECKPOINT_FORMAT = "todo-checkpoint"
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 # Recipe keys added after the first runs were made: left out of the recipe while
 # at their default, so a run made before they existed is still the same run.
 _LATER_KEYS: dict[str, Any] = {"precision": "fp32", "augment": False}
-
-
-class TrainingError(ThermalOdometryError):
-    """A training run that cannot start, resume or load."""
 
 
 @dataclass(frozen=True)
@@ -123,31 +111,6 @@ class TrainConfig:
         }
 
 
-def run_dir(runs: Path, nf: int, nr: int, fold: int) -> Path:
-    """``runs/nf3-nr1/fold-4``."""
-    return Path(runs) / f"nf{nf}-nr{nr}" / f"fold-{fold}"
-
-
-def read_run_info(directory: Path) -> dict[str, Any] | None:
-    """A run directory's ``run.json``, or None when it has none.
-
-    Raises:
-        TrainingError: it is not readable JSON (a damaged run).
-    """
-    path = Path(directory) / RUN_FILE
-    try:
-        info = json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise TrainingError(
-            f"{path} is damaged ({e}); remove the run directory {directory} and train it again"
-        ) from None
-    if not isinstance(info, dict):
-        raise TrainingError(f"{path} is not a run file (not a JSON object)")
-    return info
-
-
 def describe_difference(info: dict[str, Any], recipe: dict[str, Any], fp: str) -> str:
     """What differs between a run's ``run.json`` and a new recipe and data fingerprint.
 
@@ -164,16 +127,10 @@ def describe_difference(info: dict[str, Any], recipe: dict[str, Any], fp: str) -
     return "; ".join(diffs) or "nothing recorded differs"
 
 
-def fingerprint(manifest: Manifest, acquisitions: list[str]) -> str:
-    """sha256 of what the run saw: the acquisitions' ids and their shards' sha256."""
-    used = [
-        [a.id, [s.sha256 for s in a.shards]] for a in manifest.acquisitions if a.id in acquisitions
-    ]
-    return hashlib.sha256(json.dumps(used).encode()).hexdigest()
-
-
 @dataclass
 class RunResult:
+    """One finished run: where it is, its losses, and whether it was trained now."""
+
     run_dir: Path
     epochs_done: int
     losses: list[float] = field(default_factory=list)
@@ -181,6 +138,21 @@ class RunResult:
     params: int = 0
     seconds: float = 0.0
     skipped: bool = False
+    fold: int = field(kw_only=True)
+
+    def to_dict(self) -> dict[str, Any]:
+        """One run of ``todo train --json`` (no seconds for a run finished before)."""
+        return {
+            "fold": self.fold,
+            "run_dir": str(self.run_dir),
+            "skipped": self.skipped,
+            "epochs": self.epochs_done,
+            "windows": self.n_windows,
+            "params": self.params,
+            "loss_first": self.losses[0],
+            "loss_last": self.losses[-1],
+            "seconds": None if self.skipped else round(self.seconds, 3),
+        }
 
 
 def resolve_device(device: str) -> str:
@@ -214,15 +186,10 @@ def set_threads(threads: int | None) -> int:
 def denormals_flushed() -> Iterator[None]:
     """Treat float32 denormals as zero on the CPU (FTZ/DAZ) inside the block.
 
-    Training makes denormals (values below about 1e-38) as it goes, and each
-    costs the CPU a slow microcode path: epochs after the first ran 1.3x
-    (1 thread) to 1.5x (2 threads) slower with them. They are far too small to
-    move a float32 weight, and a paper-preset run trained with them flushed
-    has the same weights, bit for bit, as one trained without (see
-    docs/benchmarks.md). The mode is per thread: it covers this thread and the
-    torch worker threads started inside the block (they inherit it), which is
-    every thread of a fresh ``todo train`` or sweep worker; it is turned off
-    again on this thread on the way out.
+    Training makes denormals, which the CPU handles slowly and which are too
+    small to move a weight (docs/training.md; the numbers: docs/benchmarks.md).
+    The mode is per thread: it covers this thread and torch's worker threads
+    started inside the block; it is turned off again on this thread on the way out.
     """
     import torch
 
@@ -232,76 +199,6 @@ def denormals_flushed() -> Iterator[None]:
     finally:
         if on:
             torch.set_flush_denormal(False)
-
-
-def _damage(path: Path) -> str | None:
-    """Why ``path`` cannot be a checkpoint before unpickling anything: the file is
-    empty, not a PyTorch file at all, or a PyTorch archive that is truncated or
-    damaged. None when it looks whole (then ``weights_only`` judges its contents)."""
-    import zipfile
-
-    with open(path, "rb") as f:
-        head = f.read(4)
-    if not head:
-        return f"{path} is empty (0 bytes): a damaged copy; copy or train it again"
-    if head.startswith(b"PK"):  # torch.save's zip archive
-        try:
-            with zipfile.ZipFile(path) as z:
-                bad = z.testzip()
-        except (zipfile.BadZipFile, EOFError, OSError) as e:
-            size = path.stat().st_size
-            return (
-                f"{path} is a truncated or damaged PyTorch file ({size} bytes: {e}); "
-                "copy or train it again"
-            )
-        if bad is not None:
-            return f"{path} is a damaged PyTorch file ({bad} fails its CRC); copy or train it again"
-        return None
-    if head[:1] == b"\x80":  # a legacy (pre-1.6) pickle: weights_only decides
-        return None
-    return (
-        f"{path} is not a checkpoint (not a PyTorch file); todo's checkpoints are "
-        f"RUNS/nfN-nrR/fold-K/{CHECKPOINT_FILE}"
-    )
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load a checkpoint without running any code in it.
-
-    Raises:
-        TrainingError: missing; corrupt (empty, truncated, damaged); the wrong kind
-            of file (not PyTorch, or not todo's); or unsafe (it holds objects
-            whose unpickling could run code).
-    """
-    import pickle
-
-    import torch
-
-    try:
-        damage = _damage(path)
-    except FileNotFoundError:
-        raise TrainingError(f"no checkpoint at {path}") from None
-    if damage:
-        raise TrainingError(damage)
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        raise TrainingError(
-            f"refusing {path}: it holds objects other than tensors and plain values, and "
-            f"loading them could run code ({str(e).splitlines()[0][:160]}); only load it "
-            "with torch yourself if you trust where it came from"
-        ) from None
-    except (RuntimeError, EOFError, ValueError, AttributeError, KeyError, IndexError) as e:
-        raise TrainingError(
-            f"{path} cannot be read as a PyTorch file ({str(e).splitlines()[0][:160]}); "
-            "it is damaged or not a checkpoint"
-        ) from None
-    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
-        raise TrainingError(f"{path} is a PyTorch file but not a todo checkpoint")
-    missing = [k for k in ("nf", "nr", "norm_scale", "epoch", "model") if k not in obj]
-    if missing:
-        raise TrainingError(f"{path} is an incomplete todo checkpoint (no {', '.join(missing)})")
-    return obj
 
 
 def prepare(config: TrainConfig, train_ids: list[str]) -> tuple[Any, Any, Any]:
@@ -352,11 +249,28 @@ def train(
     losses: list[float] = []
     epoch_seconds: list[float] = []  # wall time of each epoch (timing, not part of the run)
     info = read_run_info(out)
+    has_checkpoint = (out / CHECKPOINT_FILE).exists()
+    if info is None and has_checkpoint:
+        raise TrainingError(
+            f"{out} holds a {CHECKPOINT_FILE} but no {RUN_FILE}, so what made it is unknown; "
+            f"not overwriting it: move it away or train into another --runs"
+        )
+    if info is not None and not has_checkpoint:
+        raise TrainingError(
+            f"{out} holds a {RUN_FILE} but its {CHECKPOINT_FILE} is missing: the run cannot be "
+            f"used or resumed; remove {out} to train it again"
+        )
     if info is not None:
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
         if info.get("epochs_done") == config.epochs and same:
             return RunResult(
-                out, config.epochs, info["losses"], info["n_windows"], info["params"], skipped=True
+                out,
+                config.epochs,
+                info["losses"],
+                info["n_windows"],
+                info["params"],
+                skipped=True,
+                fold=config.fold,
             )
         if not config.resume:
             raise TrainingError(
@@ -430,13 +344,25 @@ def train(
             losses.append(
                 run_epoch(model, opt, x, y, perm, config.batch_size, bf16=bf16, augment=plan)
             )
+            if not math.isfinite(losses[-1]):  # diverged: keep the last finite epoch on disk
+                raise TrainingError(
+                    f"fold {config.fold}: the loss became {losses[-1]} in epoch {epoch + 1} "
+                    f"(training diverged); lower --lr (it is {config.lr:g}); the run keeps "
+                    f"its last finite epoch ({epoch})"
+                )
             epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
             bar.update(1)
             bar.set_postfix_str(f"loss {losses[-1]:.5f}")
             _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
         bar.close()
         return RunResult(
-            out, config.epochs, losses, n, count_parameters(model), time.perf_counter() - t0
+            out,
+            config.epochs,
+            losses,
+            n,
+            count_parameters(model),
+            time.perf_counter() - t0,
+            fold=config.fold,
         )
 
 
@@ -546,35 +472,20 @@ def _save(
     run_info: dict[str, Any],
 ) -> None:
     """Write the checkpoint, then ``run.json`` (which says the epoch is done), atomically."""
-    import torch
-
-    ckpt = {
-        "format": CHECKPOINT_FORMAT,
-        "version": 1,
-        "nf": run_info["recipe"]["nf"],
-        "nr": run_info["recipe"]["nr"],
-        "norm_scale": run_info["normalisation"]["scale"],
-        "epoch": epoch,
-        "model": model.state_dict(),
-        "optimizer": opt.state_dict(),
-        "generator": gen.get_state(),
-    }
-    atomic_write(out / CHECKPOINT_FILE, lambda f: torch.save(ckpt, f))
+    save_checkpoint(
+        out,
+        nf=run_info["recipe"]["nf"],
+        nr=run_info["recipe"]["nr"],
+        norm_scale=run_info["normalisation"]["scale"],
+        epoch=epoch,
+        model=model.state_dict(),
+        optimizer=opt.state_dict(),
+        generator=gen.get_state(),
+    )
     info = {
         **run_info,
         "epochs_done": epoch,
         "losses": losses,
         "epoch_seconds": epoch_seconds,
     }
-    atomic_write_text(out / RUN_FILE, json.dumps(info, indent=2) + "\n")
-
-
-def load_model(checkpoint: Path) -> tuple[Any, float]:
-    """A trained model (in eval mode) and its normalisation scale, from a checkpoint."""
-    from thermal_odometry_cli.model.cnn import ThermalOdometryCNN
-
-    ckpt = load_checkpoint(checkpoint)
-    model = ThermalOdometryCNN(int(ckpt["nf"]), int(ckpt["nr"]))
-    model.load_state_dict(ckpt["model"])
-    model.eval()
-    return model, float(ckpt["norm_scale"])
+    write_run_info(out, info)

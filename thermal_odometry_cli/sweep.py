@@ -4,17 +4,20 @@ The runs are (Nf, Nr, fold) triples: by default the paper's two ablations,
 Nf 2..7 at Nr 1 and Nr 1..3 at Nf 3, on every fold (48 trainings). Each is an
 ordinary ``todo train`` run directory, so a finished run with the same recipe
 and data is skipped and a half-finished one resumes. With ``jobs`` > 1, that
-many runs go side by side, each in its own process with one torch thread; on
-this project's 2-core machine that measured no faster than one run at a time
-with both threads (docs/benchmarks.md), so the default is 1.
+many runs go side by side, each in its own process with one torch thread; the
+default, one run at a time with all threads, is ``todo train``'s recipe, so
+a run ``todo train`` made with the same settings is reused (how fast each way
+is: docs/benchmarks.md).
 
 ``backend="ray"`` sends the same runs to a Ray cluster as tasks (one CPU and
 one torch thread each, plus one GPU with ``device="cuda"``); they write to the
 same runs directory, which must be on storage every node sees at the same
 path, and resume the same way. One thread per run is the recipe of
 ``jobs`` > 1, so a Ray sweep and a local ``jobs=2`` sweep train the same
-models. The results (``results.csv``, ``results.md``, two box plots) are
-recomputed from the run directories every time.
+models. Every run is then evaluated beside the baseline: the results
+(``results.csv``, ``results.md``, two box plots) are recomputed from the run
+directories every time. This module is above training and evaluation: it
+uses both, and neither uses it.
 """
 
 from __future__ import annotations
@@ -24,14 +27,15 @@ import statistics
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 from thermal_odometry_cli.errors import ThermalOdometryError
-
-if TYPE_CHECKING:
-    from thermal_odometry_cli.training.fit import Estimate
+from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
+from thermal_odometry_cli.evaluation.result import EvalResult
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, run_dir
+from thermal_odometry_cli.training.fit import Estimate, TrainConfig, train
 
 
 class SweepError(ThermalOdometryError):
@@ -147,8 +151,6 @@ Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
 
 def _one(run: Run, on_estimate: Callable[[Estimate], None] | None = None) -> Result:
     """Train one run: with all cores alone, or with one thread beside other workers."""
-    from thermal_odometry_cli.training.fit import TrainConfig, train
-
     r = train(TrainConfig(**run._asdict(), resume=True), on_estimate=on_estimate)
     return run.nf, run.nr, run.fold, r.skipped, r.seconds
 
@@ -177,7 +179,6 @@ def run_sweep(
     from thermal_odometry_cli.dataset.schema import Manifest
     from thermal_odometry_cli.dataset.split import read_folds
     from thermal_odometry_cli.progress import progress_bar
-    from thermal_odometry_cli.training.fit import TrainConfig
 
     TrainConfig(device=config.device, precision=config.precision)  # checks both, before any run
     folds = [f.fold for f in read_folds(Manifest.read(config.data))]
@@ -305,15 +306,35 @@ def _run_on_ray(
             ray.shutdown()
 
 
-def collect_results(
-    data: Path, runs: Path, grid: list[tuple[int, int, int]]
-) -> list[dict[str, Any]]:
-    """One row per run, evaluated from its run directory, with the baseline beside it."""
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_model
-    from thermal_odometry_cli.training.fit import CHECKPOINT_FILE, run_dir
+@dataclass(frozen=True)
+class SweepRow:
+    """One run of a sweep, evaluated: a row of ``results.csv``."""
 
+    nf: int
+    nr: int
+    fold: int
+    params: int
+    n_windows: int
+    mse: float
+    rmse: float
+    mse_normalized: float
+    baseline_mse: float
+    baseline_rmse: float
+    baseline_mse_normalized: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The row, its keys the columns of ``results.csv``, in order."""
+        return asdict(self)
+
+
+def collect_results(data: Path, runs: Path, grid: list[tuple[int, int, int]]) -> list[SweepRow]:
+    """One row per run, evaluated from its run directory, with the baseline beside it.
+
+    Raises:
+        TrainingError: a run is missing or damaged.
+    """
     rows = []
-    base_cache: dict[tuple[int, int], dict[str, Any]] = {}
+    base_cache: dict[tuple[int, int], EvalResult] = {}
     for nf, nr, k in grid:
         cnn = evaluate_model(data, k, run_dir(runs, nf, nr, k) / CHECKPOINT_FILE)
         key = (max(nf, 2), k)
@@ -321,19 +342,19 @@ def collect_results(
             base_cache[key] = evaluate_baseline(data, k, max(nf, 2), 1)
         b = base_cache[key]
         rows.append(
-            {
-                "nf": nf,
-                "nr": nr,
-                "fold": k,
-                "params": cnn["params"],
-                "n_windows": cnn["n_windows"],
-                "mse": cnn["mse"],
-                "rmse": cnn["rmse"],
-                "mse_normalized": cnn["mse_normalized"],
-                "baseline_mse": b["mse"],
-                "baseline_rmse": b["rmse"],
-                "baseline_mse_normalized": b["mse_normalized"],
-            }
+            SweepRow(
+                nf=nf,
+                nr=nr,
+                fold=k,
+                params=cnn.params,
+                n_windows=cnn.n_windows,
+                mse=cnn.mse,
+                rmse=cnn.rmse,
+                mse_normalized=cnn.mse_normalized,
+                baseline_mse=b.mse,
+                baseline_rmse=b.rmse,
+                baseline_mse_normalized=b.mse_normalized,
+            )
         )
     return rows
 
@@ -345,8 +366,9 @@ def _quartiles(v: list[float]) -> tuple[float, float, float]:
     return q[0], statistics.median(v), q[2]
 
 
-def write_results(rows: list[dict[str, Any]], out: Path) -> list[Path]:
+def write_results(results: list[SweepRow], out: Path) -> list[Path]:
     """``results.csv``, ``results.md`` and the two box plots in ``out``."""
+    rows = [r.to_dict() for r in results]
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
     with open(csv_path, "w", newline="") as f:
@@ -415,3 +437,44 @@ def _box_plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
         plt.close(fig)
         paths.append(p)
     return paths
+
+
+@dataclass(frozen=True)
+class SweepReport:
+    """What :func:`run_and_evaluate` did: the grid, the rows, the files written."""
+
+    grid: list[tuple[int, int, int]]
+    rows: list[SweepRow]
+    written: list[Path]
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """``todo sweep --json``."""
+        return {
+            "runs": len(self.grid),
+            "seconds": round(self.seconds, 1),
+            "written": [str(p) for p in self.written],
+            "results": [r.to_dict() for r in self.rows],
+        }
+
+
+def run_and_evaluate(
+    config: SweepConfig,
+    *,
+    show_progress: bool = False,
+    on_run: Callable[[RunDone], None] | None = None,
+    on_estimate: Callable[[float, int], None] | None = None,
+) -> SweepReport:
+    """``todo sweep``: :func:`run_sweep`, then every run evaluated beside the baseline
+    (:func:`collect_results`) and the results written to ``RUNS/sweep``
+    (:func:`write_results`).
+
+    Raises:
+        SweepError: as :func:`run_sweep`.
+        TrainingError: a run cannot be trained, resumed or evaluated.
+    """
+    t0 = time.perf_counter()
+    grid = run_sweep(config, show_progress=show_progress, on_run=on_run, on_estimate=on_estimate)
+    rows = collect_results(config.data, config.runs, grid)
+    written = write_results(rows, config.runs / "sweep")
+    return SweepReport(grid, rows, written, time.perf_counter() - t0)
