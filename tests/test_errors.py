@@ -70,7 +70,7 @@ def test_every_command_on_read_only_folders_ends_in_one_error_line(
     rw.mkdir()
     train(TrainConfig(data=ds, runs=ro / "runs", fold=1, epochs=1, threads=1))
     results = _read_only_run(ds, ro, rw)
-    assert len(results) >= 18
+    assert len(results) >= 20
     for r in results:
         argv, code, output = r["argv"], r["exit_code"], r["output"]
         name = " ".join(argv)
@@ -87,7 +87,9 @@ def test_every_command_on_read_only_folders_ends_in_one_error_line(
         usage = argv[0] == "view" and "nodir" in name  # a missing folder in --out: exit 2
         assert code == (2 if usage else 1), f"todo {name} exited {code}: {output}"
         assert lines[-1].startswith("Error: "), f"todo {name}: {output}"
-        assert str(ro) in lines[-1] or str(ds) in lines[-1] or "nodir" in lines[-1], lines[-1]
+        # the place it could not write, or (record opens its devices first) the port
+        places = (str(ro), str(ds), "nodir", "no-camera")
+        assert any(p in lines[-1] for p in places), lines[-1]
     by_name = {" ".join(r["argv"][:2]): r for r in results}
     assert "read-only file system" in by_name["split --data"]["output"]
 
