@@ -181,7 +181,7 @@ def run_sweep(
     from thermal_odometry_cli.progress import progress_bar
 
     TrainConfig(device=config.device, precision=config.precision)  # checks both, before any run
-    folds = [f.fold for f in read_folds(Manifest.read(config.data))]
+    folds = [f.fold for f in read_folds(Manifest.read(config.data), config.data)]
     grid = config.grid(folds)
     on_ray = config.backend == "ray"
     threads = 1 if config.jobs > 1 or on_ray else None

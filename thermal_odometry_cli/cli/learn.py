@@ -160,7 +160,7 @@ def _folds(data: Path, fold: str) -> list[int]:
     from thermal_odometry_cli.dataset.split import read_folds
 
     if fold == "all":
-        return [f.fold for f in read_folds(Manifest.read(data))]
+        return [f.fold for f in read_folds(Manifest.read(data), data)]
     try:
         k = int(fold)
     except ValueError:
@@ -169,7 +169,7 @@ def _folds(data: Path, fold: str) -> list[int]:
         ) from None
     if k < 1:
         raise click.BadParameter(f"folds are numbered from 1, got {k}", param_hint="'--fold'")
-    get_fold(Manifest.read(data), k)  # there is no fold k: say so, and which there are
+    get_fold(Manifest.read(data), k, data)  # there is no fold k: say so, and which there are
     return [k]
 
 

@@ -14,7 +14,10 @@ what could not be kept:
   acquisition's and the dataset's header), keeping what the old manifest knew;
 - folds that name an acquisition the dataset no longer holds are removed
   (they cannot be renumbered without changing what each fold means), and the
-  report says to run ``todo split``.
+  report says to run ``todo split``;
+- a manifest rebuilt without folds is reported: the folds were lost with an
+  unreadable manifest (when it, or a shard's header, shows them), or the
+  rebuilt one has none (when an environment could be split).
 
 A folder with no manifest, no temporary manifest and no ``acquisitions/`` is
 not a dataset: repair refuses it (exit 1) and creates nothing there.
@@ -29,7 +32,9 @@ import itertools
 import json
 import logging
 import os
-from collections.abc import Iterator
+import shlex
+from collections import Counter
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -147,7 +152,8 @@ def _repair(
     # The whole repair holds the manifest lock, so no writer creates or closes an
     # acquisition (or has a manifest write in flight) meanwhile.
     with manifest_lock(root):
-        before, manifest = _read_or_recover_manifest(root, report)
+        before, manifest, lost_folds = _read_or_recover_manifest(root, report)
+        rebuilt = False
         acq_root = root / ACQUISITIONS_DIR
         dir_ids = (
             sorted(p.name for p in acq_root.iterdir() if p.is_dir()) if acq_root.is_dir() else []
@@ -168,6 +174,7 @@ def _repair(
                 if not any(found.values()):
                     return _nothing_recorded(root, report)
                 manifest = _manifest_from_files(root, found)
+                rebuilt = True
             superseded: list[Path] = []
             for acq_id in ids:
                 records[acq_id], dead = _rebuild(
@@ -181,12 +188,18 @@ def _repair(
                     if rec is None
                     else current.with_acquisition(rec)
                 )
+            if before is None:  # the manifest was unreadable or missing
+                lost_folds = lost_folds or manifest.folds  # the shards' headers may hold them
             current, folds_note = _without_stale_folds(current)
+            lost_note = None
+            if before is None and not current.folds:
+                lost_note = _lost_folds_note(root, current, lost_folds, rebuilt)
+                if lost_note is not None:
+                    folds_note = None  # the folds of a lost manifest: one note says it
             if before is None or current.to_dict() != before.to_dict():
                 if not report.actions and folds_note is None:
                     report.actions.append(_describe_change(before, current))
-                if folds_note is not None:
-                    report.actions.append(folds_note)
+                report.actions += [n for n in (folds_note, lost_note) if n is not None]
                 write_manifest(root, current)
             remove_durably(superseded)
         # After the writer locks are released (their files removed): drop emptied directories.
@@ -202,18 +215,21 @@ def _repair(
 
 def _read_or_recover_manifest(
     root: Path, report: RepairReport
-) -> tuple[Manifest | None, Manifest | None]:
-    """The manifest as found (None if unusable) and the one to repair from.
+) -> tuple[Manifest | None, Manifest | None, Mapping[str, Any] | None]:
+    """The manifest as found (None if unusable), the one to repair from, and the
+    folds of an unreadable manifest (when it still shows them).
 
     A temporary manifest left by a crash is promoted if it is complete and the
     real one is missing; otherwise it is removed.
     """
     path = root / MANIFEST_FILE
     before: Manifest | None = None
+    lost_folds: Mapping[str, Any] | None = None
     try:
         before = Manifest.read(root)
     except ManifestError as e:
         if path.exists():
+            lost_folds = _folds_of_unreadable(path)
             aside = path.with_name(MANIFEST_FILE + CORRUPT_SUFFIX)
             os.replace(path, aside)
             report.actions.append(f"moved unreadable manifest aside to {aside.name} ({e})")
@@ -233,7 +249,53 @@ def _read_or_recover_manifest(
         tmp.unlink()
         report.actions.append(f"removed leftover {tmp.name}")
     fsync_dir(root)
-    return before, manifest
+    return before, manifest, lost_folds
+
+
+def _folds_of_unreadable(path: Path) -> Mapping[str, Any] | None:
+    """The folds an unreadable manifest still shows, if it parses as (lax) JSON.
+
+    Python's ``json`` reads the ``NaN`` that makes a manifest invalid; an empty
+    or truncated file shows nothing (and whether it had folds cannot be told).
+    """
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
+        return None
+    folds = data.get("folds") if isinstance(data, dict) else None
+    if isinstance(folds, dict) and folds.get("folds"):
+        return folds
+    return None
+
+
+def _lost_folds_note(
+    root: Path, manifest: Manifest, lost: Mapping[str, Any] | None, rebuilt: bool
+) -> str | None:
+    """What to say when the manifest repair rebuilt has no folds.
+
+    That the folds were lost with the manifest, when the unreadable manifest
+    (or the shards' headers) showed some; else, for a manifest rebuilt from
+    the shards, that it has none, when an environment has the 2 acquisitions
+    folds need. Otherwise nothing.
+    """
+    envs = Counter(a.environment for a in manifest.acquisitions)
+    if lost:  # split them as they were split
+        test_env = str(lost.get("test_environment") or "garden")
+    else:
+        test_env = "garden"  # `todo split`'s default, else the first that can be split
+        if envs[test_env] < 2:
+            test_env = next((e for e, n in envs.items() if n >= 2), test_env)
+    split = f"todo split --data {shlex.quote(str(root))}"
+    if test_env != "garden":
+        split += f" --test-env {shlex.quote(test_env)}"
+    if lost:
+        return (
+            f"the folds were lost with the manifest; run `{split}` to write them again "
+            "(fold k holds out the same acquisition as before)"
+        )
+    if rebuilt and envs[test_env] >= 2:
+        return f"the rebuilt {MANIFEST_FILE} has no folds; run `{split}` to write them"
+    return None
 
 
 def _nothing_recorded(root: Path, report: RepairReport) -> RepairReport:

@@ -98,7 +98,8 @@ def has_dataset_files(root: Path) -> bool:
     That is a manifest, a temporary manifest, or an acquisitions directory. A
     folder without any of them is not a dataset (a lone ``.manifest.lock`` is
     not enough: taking the lock is the first thing a writer does), and no
-    command but ``simulate`` and ``record`` may write into it.
+    command but ``simulate`` and ``record`` may write into it, and they only
+    when it holds nothing else (the writer checks before taking the lock).
     """
     root = Path(root)
     return (

@@ -211,13 +211,26 @@ def validate_dataset(root: Path, *, show_progress: bool = False) -> ValidationRe
 
 
 def _check_folds(manifest: Manifest, report: ValidationReport) -> None:
-    from thermal_odometry_cli.dataset.split import unknown_acquisitions
+    from thermal_odometry_cli.dataset.split import (
+        fold_problems,
+        listed_folds,
+        unknown_acquisitions,
+    )
 
     try:
         unknown = unknown_acquisitions(manifest)
+        folds = listed_folds(manifest)
     except DatasetError as e:
         report.add("error", "bad-folds", f"{MANIFEST_FILE}:folds", str(e))
         return
+    for p in fold_problems(folds):
+        # train and eval refuse such a fold; a leak would score a model on what it saw
+        report.add(
+            "error",
+            p.code,
+            f"{MANIFEST_FILE}:fold {p.fold}",
+            f"{p.message}; run `todo split` to write the folds again",
+        )
     for k, ids in sorted(unknown.items()):
         report.add(
             "error",

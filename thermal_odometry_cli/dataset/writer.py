@@ -21,6 +21,7 @@ durable unit); ``todo repair`` or ``writer.resume`` finishes what was on disk.
 from __future__ import annotations
 
 import logging
+import shlex
 import time
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -92,6 +93,26 @@ class WriterConfig:
             raise DatasetError(f"durable_seconds must be > 0, got {self.durable_seconds}")
         if self.shard_frames < self.durable_frames:
             raise DatasetError("shard_frames must be >= durable_frames")
+
+
+def _refuse_non_dataset(root: Path) -> None:
+    """Refuse to start a dataset in a folder that holds other things and no manifest.
+
+    Only an empty folder (or one holding nothing but the manifest lock) may
+    become a new dataset; the caller checks this before taking the lock, so
+    that a refused folder is left exactly as it was.
+
+    Raises:
+        DatasetError: ``root`` has files but no manifest.
+    """
+    if (root / MANIFEST_FILE).exists() or not root.exists():
+        return
+    if any(p.name != MANIFEST_LOCK_FILE for p in root.iterdir()):
+        raise DatasetError(
+            f"{root} is not empty and has no {MANIFEST_FILE}; not writing into it "
+            "(if it is a dataset that lost its manifest, run "
+            f"`todo repair --data {shlex.quote(str(root))}`)"
+        )
 
 
 class AcquisitionWriter:
@@ -176,6 +197,9 @@ class AcquisitionWriter:
         """
         config = config or WriterConfig()
         root = Path(root)
+        # Before the lock, which would create a file in a folder that is no dataset;
+        # checked again under it, where _open_or_create_manifest reads the manifest.
+        _refuse_non_dataset(root)
         with manifest_lock(root):
             manifest = cls._open_or_create_manifest(
                 root, sensor, simulated, simulator, environments
@@ -314,11 +338,7 @@ class AcquisitionWriter:
                     "acquisitions in separate datasets (use another --data)"
                 )
             return manifest
-        if root.exists() and any(p.name != MANIFEST_LOCK_FILE for p in root.iterdir()):
-            raise DatasetError(
-                f"{root} is not empty and has no {MANIFEST_FILE}; not writing into it "
-                f"(if it is a dataset that lost its manifest, run `todo repair --data {root}`)"
-            )
+        _refuse_non_dataset(root)
         kw: dict[str, Any] = {}
         if environments is not None:
             kw["environments"] = environments

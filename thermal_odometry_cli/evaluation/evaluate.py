@@ -146,7 +146,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     model, scale = load_model(checkpoint)
     nf, nr = model.nf, model.nr
     manifest = Manifest.read(data)
-    f = get_fold(manifest, fold_k)
+    f = get_fold(manifest, fold_k, data)
     same_data = _check_run(checkpoint, manifest, list(f.test))
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     w = make_windows(frames, nf, nr)
@@ -168,7 +168,7 @@ def evaluate_baseline(data: Path, fold_k: int, nf: int = 3, nr: int = 1) -> Eval
     from thermal_odometry_cli.evaluation.baseline import window_speeds
 
     manifest = Manifest.read(data)
-    f = get_fold(manifest, fold_k)
+    f = get_fold(manifest, fold_k, data)
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     n = max(nf, 2)
     w = make_windows(frames, n, 1)

@@ -38,6 +38,7 @@ from thermal_odometry_cli.dataset.schema import (
     ACQUISITION_ID,
     ENVIRONMENTS,
     MANIFEST_FILE,
+    MANIFEST_LOCK_FILE,
     FrameBatch,
     Manifest,
     SensorConfig,
@@ -432,7 +433,7 @@ def _prepare_resume(
     want = _settings(config)
     if (root / MANIFEST_FILE).exists():
         _check_resumable(root, Manifest.read(root), want)
-    if not root.is_dir() or not any(p.name != ".manifest.lock" for p in root.iterdir()):
+    if not root.is_dir() or not any(p.name != MANIFEST_LOCK_FILE for p in root.iterdir()):
         return {}  # interrupted before anything was written: start from the beginning
     repair_dataset(root)
     if not (root / MANIFEST_FILE).exists():

@@ -240,7 +240,7 @@ def train(
     out = config.run_dir
     device = torch.device(resolve_device(config.device))  # before any work: fail fast
     manifest = Manifest.read(config.data)
-    split = fold(manifest, config.fold)
+    split = fold(manifest, config.fold, config.data)
     train_ids, test_ids = list(split.train), list(split.test)
     # the fingerprint needs only the manifest: a finished run is skipped without
     # loading a frame
