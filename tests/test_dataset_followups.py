@@ -367,3 +367,23 @@ def test_the_library_entry_points_name_the_dataset_without_folds(
         with pytest.raises(DatasetError) as e:
             call()
         assert str(e.value) == message
+
+
+def test_record_refuses_a_folder_that_is_no_dataset_before_opening_any_device(
+    tmp_path: Path,
+) -> None:
+    from thermal_odometry_cli.rig.record import RecordConfig, record
+
+    unrelated = tmp_path / "hm"
+    unrelated.mkdir()
+    (unrelated / "notes.txt").write_text("x\n")
+    config = RecordConfig(
+        data=unrelated,
+        environment="garden",
+        camera=str(tmp_path / "no-camera"),  # opening these would fail with a port error
+        servo=str(tmp_path / "no-servo"),
+        frames=480,
+    )
+    with pytest.raises(DatasetError, match=r"is not empty and has no manifest\.json"):
+        record(config)
+    assert sorted(p.name for p in unrelated.iterdir()) == ["notes.txt"]

@@ -95,7 +95,7 @@ class WriterConfig:
             raise DatasetError("shard_frames must be >= durable_frames")
 
 
-def _refuse_non_dataset(root: Path) -> None:
+def refuse_non_dataset(root: Path) -> None:
     """Refuse to start a dataset in a folder that holds other things and no manifest.
 
     Only an empty folder (or one holding nothing but the manifest lock) may
@@ -199,7 +199,7 @@ class AcquisitionWriter:
         root = Path(root)
         # Before the lock, which would create a file in a folder that is no dataset;
         # checked again under it, where _open_or_create_manifest reads the manifest.
-        _refuse_non_dataset(root)
+        refuse_non_dataset(root)
         with manifest_lock(root):
             manifest = cls._open_or_create_manifest(
                 root, sensor, simulated, simulator, environments
@@ -338,7 +338,7 @@ class AcquisitionWriter:
                     "acquisitions in separate datasets (use another --data)"
                 )
             return manifest
-        _refuse_non_dataset(root)
+        refuse_non_dataset(root)
         kw: dict[str, Any] = {}
         if environments is not None:
             kw["environments"] = environments

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from thermal_odometry_cli.dataset.schema import LENSES_DEG, FrameBatch, SensorConfig
-from thermal_odometry_cli.dataset.writer import AcquisitionWriter
+from thermal_odometry_cli.dataset.writer import AcquisitionWriter, refuse_non_dataset
 from thermal_odometry_cli.errors import ThermalOdometryError
 from thermal_odometry_cli.rig.camera import AUTO_MODE, CameraError, GYCamera, refresh_command
 from thermal_odometry_cli.rig.labels import Latency, StatusArrays, label_frames, status_arrays
@@ -251,6 +251,8 @@ def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult
             f"{MAX_PLAN_STEPS}: use fewer --speeds"
         )
     _check_environment(config)
+    if not config.resume:  # before any device moves: a folder that is no dataset is refused
+        refuse_non_dataset(Path(config.data))
     _warm_up_writer()
 
     camera = GYCamera(config.camera, config.baud)
