@@ -200,16 +200,25 @@ class FiniteFloat(click.FloatRange):
 
 
 class FrameCount(click.types.IntParamType):
-    """A number of frames (a whole number, at least ``minimum``), with errors in frames.
+    """A number of frames (a whole number, ``minimum`` or more, at most ``maximum``),
+    with errors in frames.
 
     ``click.IntRange`` says "'abc' is not a valid integer range"; this says
-    "'abc' is not a whole number of frames".
+    "'abc' is not a whole number of frames". Subclasses word the bounds their own
+    way (:meth:`too_few`, :meth:`too_many`).
     """
 
     name = "frames"
 
-    def __init__(self, minimum: int = 1) -> None:
+    def __init__(self, minimum: int = 1, maximum: int | None = None) -> None:
         self.minimum = minimum
+        self.maximum = maximum
+
+    def too_few(self, n: int) -> str:
+        return f"{n} is too few frames (at least {self.minimum})."
+
+    def too_many(self, n: int) -> str:
+        return f"{n} is too many frames (at most {self.maximum})."
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
         if isinstance(value, int) and not isinstance(value, bool):
@@ -220,5 +229,7 @@ class FrameCount(click.types.IntParamType):
             except ValueError:
                 self.fail(f"{value!r} is not a whole number of frames.", param, ctx)
         if n < self.minimum:
-            self.fail(f"{n} is too few frames (at least {self.minimum}).", param, ctx)
+            self.fail(self.too_few(n), param, ctx)
+        if self.maximum is not None and n > self.maximum:
+            self.fail(self.too_many(n), param, ctx)
         return n

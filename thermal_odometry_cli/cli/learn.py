@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
 
 from thermal_odometry_cli.cli.common import (
+    F,
+    FrameCount,
     data_option,
     echo_json,
     is_quiet,
@@ -27,23 +30,21 @@ def fold_option(f: Any) -> Any:
     )(f)
 
 
-class WindowFrames(click.types.IntParamType):
+class WindowFrames(FrameCount):
     """``--nf``: frames per window, 2..10; 1 is refused with the reason."""
 
     name = "2..10"
 
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
+    def __init__(self) -> None:
+        super().__init__(minimum=2, maximum=10)
+
+    def too_few(self, n: int) -> str:
         from thermal_odometry_cli.training.fit import NF_MIN_REASON
 
-        try:
-            n = int(value)
-        except (TypeError, ValueError):
-            self.fail(f"{value!r} is not a whole number of frames.", param, ctx)
-        if n < 2:
-            self.fail(NF_MIN_REASON.removeprefix("--nf "), param, ctx)
-        if n > 10:
-            self.fail(f"{n} frames is more than the 10 a window can hold.", param, ctx)
-        return n
+        return NF_MIN_REASON.removeprefix("--nf ")
+
+    def too_many(self, n: int) -> str:
+        return f"{n} frames is more than the 10 a window can hold."
 
 
 NF = WindowFrames()
@@ -55,10 +56,8 @@ def _range(text: str, lo: int, hi: int, name: str) -> tuple[int, ...]:
 
     try:
         values = parse_range(text, 1 if name == "--nf" else lo, hi, name)
-        if name == "--nf" and min(values) < 2:
-            from thermal_odometry_cli.training.fit import NF_MIN_REASON
-
-            raise click.BadParameter(NF_MIN_REASON.removeprefix("--nf "), param_hint="'--nf'")
+        if name == "--nf" and min(values) < NF.minimum:
+            raise click.BadParameter(NF.too_few(min(values)), param_hint="'--nf'")
         return tuple(values)
     except SweepError as e:
         raise click.BadParameter(str(e).removeprefix(f"{name} "), param_hint=f"'{name}'") from None
@@ -85,14 +84,18 @@ def _warn_threads(threads: int | None) -> None:
         )
 
 
-def runs_option(f: Any) -> Any:
+def _runs_option(default: Path, help: str) -> Callable[[F], F]:
+    """``--runs DIR`` with its default (``./runs``; the demo keeps its own)."""
     return click.option(
         "--runs",
         type=click.Path(file_okay=False, path_type=Path),
-        default=Path("runs"),
+        default=default,
         show_default=True,
-        help="Directory of training runs.",
-    )(f)
+        help=help,
+    )
+
+
+runs_option = _runs_option(Path("runs"), "Directory of training runs.")
 
 
 def augment_option(f: Any) -> Any:
@@ -355,7 +358,10 @@ def evaluate(
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
     """
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline, write_plots
+    from thermal_odometry_cli.evaluation.evaluate import (
+        evaluate_with_baseline,
+        write_plots_if_writable,
+    )
     from thermal_odometry_cli.evaluation.folds import evaluate_folds, format_summary
     from thermal_odometry_cli.evaluation.report import format_with_baseline
     from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, run_dir
@@ -380,16 +386,8 @@ def evaluate(
     path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k)) / CHECKPOINT_FILE
     both = evaluate_with_baseline(data, k, path, plots)  # --plots given: it must be writable
     where = plots
-    if plots is None:  # the run's own directory, which may be read-only: warn, go on
-        try:
-            write_plots(both, path.parent)
-            where = path.parent
-        except OSError as e:
-            click.echo(
-                f"warning: no plots: cannot write {e.filename or path.parent} ({e.strerror}); "
-                "pass --plots DIR for them",
-                err=True,
-            )
+    if plots is None and write_plots_if_writable(both, path.parent):  # may be read-only
+        where = path.parent
     if as_json:
         echo_json(both.to_dict())
         return
@@ -447,12 +445,8 @@ def baseline(fold_k: int, nf: int, nr: int, data: Path, as_json: bool) -> None:
     show_default=True,
     help="Where the demo dataset goes (made if missing).",
 )
-@click.option(
-    "--runs",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("demo-runs"),
-    show_default=True,
-    help="Where the demo's training run goes (apart from `todo train`'s ./runs).",
+@_runs_option(
+    Path("demo-runs"), "Where the demo's training run goes (apart from `todo train`'s ./runs)."
 )
 @click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True)
 @quiet_option

@@ -208,3 +208,16 @@ def write_plots(both: WithBaseline, out: Path) -> None:
     from thermal_odometry_cli.evaluation.report import plot_result
 
     plot_result(both.result, out, f"eval-fold-{both.result.fold}", baseline=both.baseline)
+
+
+def write_plots_if_writable(both: WithBaseline, out: Path) -> bool:
+    """:func:`write_plots` into a folder that may be read-only (a run's own directory,
+    shared or archived): a warning instead of an error, since the metrics do not
+    need the plots. Returns whether they were written."""
+    try:
+        write_plots(both, out)
+    except OSError as e:
+        where = e.filename or out
+        log.warning("no plots: cannot write %s (%s); pass --plots DIR for them", where, e.strerror)
+        return False
+    return True

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import logging
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline, write_plots
+from thermal_odometry_cli.evaluation.evaluate import (
+    evaluate_with_baseline,
+    write_plots_if_writable,
+)
 from thermal_odometry_cli.evaluation.result import WithBaseline
 from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, TrainingError, run_dir
-
-log = logging.getLogger(__name__)
 
 # the numbers a per-fold table shows (the paper reports their spread over folds)
 COLUMNS = ("rmse", "mae", "mse_normalized")
@@ -89,11 +89,8 @@ def evaluate_folds(
     for k in folds:
         path = run_dir(runs, nf, nr, k) / CHECKPOINT_FILE
         both = evaluate_with_baseline(data, k, path, plots)
-        if plots is None:  # into the run's own directory, which may be read-only: not needed
-            try:
-                write_plots(both, path.parent)
-            except OSError as e:
-                log.warning("no plots for fold %d: cannot write %s (%s)", k, path.parent, e)
+        if plots is None:  # the run's own directory, which may be read-only
+            write_plots_if_writable(both, path.parent)
         results.append(both)
     return summarize_folds(results)
 

@@ -173,10 +173,6 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return obj
 
 
-def _positive(x: Any) -> bool:
-    return isinstance(x, float | int) and math.isfinite(x) and x > 0
-
-
 def load_model(checkpoint: Path) -> tuple[Any, float]:
     """A trained model (in eval mode) and its normalisation scale, from a checkpoint.
 
