@@ -508,7 +508,7 @@ def test_the_sweep_reports_the_calibrated_baseline_beside_the_raw_one(tmp_path: 
         "baseline_mse", "baseline_rmse", "baseline_mse_normalized",
         "baseline_calibrated_mse", "baseline_calibrated_rmse",
         "baseline_calibrated_mse_normalized", "baseline_gain", "baseline_offset_positive",
-        "baseline_offset_negative", "baseline_calibration_windows",
+        "baseline_offset_negative", "baseline_calibration_windows", "model", "macs",
     ]  # fmt: skip
     md = written[1].read_text().splitlines()
     assert md[0].endswith("| baseline RMSE median | calibrated baseline RMSE median |")

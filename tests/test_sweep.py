@@ -141,6 +141,7 @@ def test_the_ray_backend_gives_the_local_results_table(
     assert len(ray_table) == len(local_table) == 2
     for r, lo in zip(ray_table, local_table, strict=True):
         assert r.keys() == lo.keys()
+        assert r.pop("model") == lo.pop("model") == "paper"
         for key in r:
             assert float(r[key]) == pytest.approx(float(lo[key]), rel=1e-6), key
 

@@ -90,6 +90,16 @@ def subpage_mask(pattern: str) -> np.ndarray:
     return np.asarray(((r + c) % 2 == 1) if pattern == "chess" else (r % 2 == 1))
 
 
+def mirror_dims(reading_pattern: str) -> tuple[int, ...]:
+    """The image axes to flip so that the subpages stay where they are: ``(-1,)``
+    (left-right) for interleaved readout, ``(-2, -1)`` (the 180-degree turn) for chess."""
+    mask = subpage_mask(reading_pattern)
+    for dims in ((-1,), (-2, -1)):
+        if (np.flip(mask, dims) == mask).all():
+            return dims
+    raise ValueError(f"no mirror keeps the {reading_pattern} subpages in place")
+
+
 # --- checks: a message saying what is wrong, or None -------------------------
 
 

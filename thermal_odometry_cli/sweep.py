@@ -113,8 +113,18 @@ class SweepConfig:
     backend: str = "local"  # or "ray"
     address: str | None = None  # Ray: None starts a local instance (or uses RAY_ADDRESS)
     lens: tuple[str, float, float] = ("equal-angle", 0.0, 0.0)  # the calibrated baseline's
+    model: str = "paper"  # todo train --model; another model's runs live under RUNS/MODEL
+
+    @property
+    def model_runs(self) -> Path:
+        """Where this model's runs and its ``sweep`` folder live."""
+        return self.runs if self.model == "paper" else self.runs / self.model
 
     def __post_init__(self) -> None:
+        from thermal_odometry_cli.model.names import model_problem
+
+        if model_problem(self.model):
+            raise SweepError(str(model_problem(self.model)))
         if self.backend not in BACKENDS:
             raise SweepError(
                 f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
@@ -148,6 +158,7 @@ class Run(NamedTuple):
     device: str
     precision: str
     augment: bool
+    model: str
 
 
 Result = tuple[int, int, int, bool, float]  # nf, nr, fold, skipped, seconds
@@ -198,6 +209,7 @@ def run_sweep(
         config.device,
         config.precision,
         config.augment,
+        config.model,
     )
     work = [Run(data, runs, nf, nr, k, *recipe) for nf, nr, k in grid]
     bar = progress_bar(total=len(work), desc="sweep", unit="run", enabled=show_progress)
@@ -333,6 +345,8 @@ class SweepRow:
     baseline_offset_positive: float
     baseline_offset_negative: float
     baseline_calibration_windows: int
+    model: str = "paper"
+    macs: int = 0  # the model's multiply-accumulates per estimate
 
     def to_dict(self) -> dict[str, Any]:
         """The row, its keys the columns of ``results.csv``, in order."""
@@ -340,11 +354,15 @@ class SweepRow:
 
 
 def collect_results(
-    data: Path, runs: Path, grid: list[tuple[int, int, int]], lens: DeclaredLens | None = None
+    data: Path,
+    runs: Path,
+    grid: list[tuple[int, int, int]],
+    lens: DeclaredLens | None = None,
+    model: str = "paper",
 ) -> list[SweepRow]:
-    """One row per run, evaluated from its run directory, with the baseline beside it, raw
-    and calibrated on the fold's training acquisitions through ``lens`` (default
-    ``equal-angle``: the gain alone).
+    """One row per run of ``model``, evaluated from its run directory, with the baseline
+    beside it, raw and calibrated on the fold's training acquisitions through ``lens``
+    (default ``equal-angle``: the gain alone).
 
     Raises:
         TrainingError: a run is missing or damaged.
@@ -354,7 +372,7 @@ def collect_results(
     base_cache: dict[tuple[int, int], BaselineResult] = {}
     shifts = ShiftCache()  # every fold and Nf calibrates on nearly the same acquisitions
     for nf, nr, k in grid:
-        cnn = evaluate_model(data, k, run_dir(runs, nf, nr, k) / CHECKPOINT_FILE)
+        cnn = evaluate_model(data, k, run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE)
         key = (max(nf, 2), k)
         if key not in base_cache:
             base_cache[key] = evaluate_baseline(data, k, max(nf, 2), 1, lens=lens, cache=shifts)
@@ -381,6 +399,8 @@ def collect_results(
                 baseline_offset_positive=c.fit.offset_positive,
                 baseline_offset_negative=c.fit.offset_negative,
                 baseline_calibration_windows=c.n_windows,
+                model=model,
+                macs=cnn.macs,
             )
         )
     return rows
@@ -569,7 +589,7 @@ def run_and_evaluate(
 
     t0 = time.perf_counter()
     grid = run_sweep(config, show_progress=show_progress, on_run=on_run, on_estimate=on_estimate)
-    rows = collect_results(config.data, config.runs, grid, DeclaredLens(*config.lens))
+    rows = collect_results(config.data, config.runs, grid, DeclaredLens(*config.lens), config.model)
     held_out = {f.fold: f.test for f in read_folds(Manifest.read(config.data), config.data)}
-    written = write_results(rows, config.runs / "sweep", held_out)
+    written = write_results(rows, config.model_runs / "sweep", held_out)
     return SweepReport(grid, rows, written, time.perf_counter() - t0)

@@ -108,6 +108,21 @@ def augment_option(f: Any) -> Any:
     )(f)
 
 
+def model_option(f: Any) -> Any:
+    """``--model NAME`` (train, eval, sweep): which model; the paper's CNN by default."""
+    from thermal_odometry_cli.model.names import DEFAULT_MODEL, MODELS
+
+    return click.option(
+        "--model",
+        type=click.Choice(list(MODELS)),
+        default=DEFAULT_MODEL,
+        show_default=True,
+        help="Which model: "
+        + "; ".join(f"{name}: {what}" for name, what in MODELS.items())
+        + ". Runs of a model other than paper live under RUNS/NAME/.",
+    )(f)
+
+
 def device_options(f: Any) -> Any:
     """``--device`` and ``--precision`` (train, sweep)."""
     f = click.option(
@@ -260,7 +275,15 @@ def _folds(data: Path, fold: str) -> list[int]:
     default=None,
     help="Torch threads (default: all cores).",
 )
+@model_option
 @augment_option
+@click.option(
+    "--inner-val",
+    is_flag=True,
+    help="Hold out the last training acquisition of every environment, train on the rest "
+    "and report the RMSE on them after every epoch: how to choose hyperparameters without "
+    "the fold's test data (train into another --runs).",
+)
 @device_options
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
@@ -278,7 +301,9 @@ def train(
     lr: float,
     seed: int,
     threads: int | None,
+    model: str,
     augment: bool,
+    inner_val: bool,
     device: str,
     precision: str,
     resume: bool,
@@ -287,7 +312,7 @@ def train(
     as_json: bool,
     quiet: bool,
 ) -> None:
-    """Train the paper's CNN on Nf frames at resolution Nr, one run per fold.
+    """Train the paper's CNN (or another --model) on Nf frames at resolution Nr, one run per fold.
 
     The paper's recipe by default: Adam, lr 1e-3, batch 32, 40 epochs, the
     reverse Huber loss, a fixed seed (deterministic on CPU). Each fold's run
@@ -298,11 +323,17 @@ def train(
     first epoch a line says how long it will take (timed on a few steps):
     on 2 idle cores the paper's recipe takes about 2.2 min per fold of the
     simulated paper preset, 13-14 min for all 6 (docs/benchmarks.md).
+    --model corr trains the motion-aware cost-volume model instead, into
+    RUNS/corr/nfN-nrR/fold-K (docs/training.md). --inner-val holds out a
+    training acquisition of every environment and reports the RMSE on them
+    after each epoch, to choose hyperparameters by (never the test fold).
 
     \b
     Examples:
       todo train --nf 3 --nr 1
       todo train --nf 3 --nr 1 --fold 1 --json
+      todo train --model corr --augment --fold 13
+      todo train --model corr --inner-val --fold 1 --runs runs-select
       todo train --nf 3 --nr 1 --augment --runs runs-augmented
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
@@ -339,6 +370,8 @@ def train(
             precision=precision,
             augment=augment,
             resume=resume,
+            model=model,
+            inner_val=inner_val,
         )
         r = run_train(config, show_progress=show, on_estimate=estimate)
         done.append(r.to_dict())
@@ -351,8 +384,14 @@ def train(
                 f"fold {k}: {r.n_windows} windows, {r.params} parameters, "
                 f"loss {r.losses[0]:.5f} -> {r.losses[-1]:.5f} in {r.seconds:.1f} s -> {r.run_dir}"
             )
+        if r.inner_val_rmse:
+            best = min(range(len(r.inner_val_rmse)), key=r.inner_val_rmse.__getitem__)
+            click.echo(
+                f"  inner validation RMSE {r.inner_val_rmse[-1]:.2f} deg/s after the last "
+                f"epoch, {r.inner_val_rmse[best]:.2f} after epoch {best + 1} (the lowest)"
+            )
     if as_json:
-        echo_json({"nf": nf, "nr": nr, "data": str(data), "runs": done})
+        echo_json({"nf": nf, "nr": nr, "model": model, "data": str(data), "runs": done})
 
 
 @click.command(name="eval")
@@ -389,6 +428,7 @@ def train(
     default=None,
     help="Where to write the plots (default: the run directory).",
 )
+@model_option
 @baseline_lens_options
 @data_option
 @runs_option
@@ -400,6 +440,7 @@ def evaluate(
     run: Path | None,
     checkpoint: Path | None,
     plots: Path | None,
+    model: str,
     lens: str,
     lens_k1: float,
     lens_k2: float,
@@ -439,6 +480,10 @@ def evaluate(
     chosen = [o for o in (run, checkpoint) if o is not None]
     if len(chosen) > 1 or (chosen and (nf is not None or nr is not None)):
         raise click.UsageError("give one of --nf/--nr, --run or --checkpoint")
+    if chosen and model != "paper":
+        raise click.UsageError(
+            "--model picks the run under --runs; a --run or --checkpoint knows its own model"
+        )
     if fold == "all" and chosen:
         raise click.UsageError(
             "--fold all evaluates each fold's own run: give --nf/--nr (and --runs), "
@@ -447,14 +492,16 @@ def evaluate(
     folds = _folds(data, fold)
     declared = DeclaredLens(lens, lens_k1, lens_k2)
     if fold == "all":
-        summary = evaluate_folds(data, runs, nf or 3, nr or 1, folds, plots, lens=declared)
+        summary = evaluate_folds(
+            data, runs, nf or 3, nr or 1, folds, plots, lens=declared, model=model
+        )
         if as_json:
             echo_json(summary.to_dict())
         else:
             click.echo(format_summary(summary))
         return
     (k,) = folds
-    path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k)) / CHECKPOINT_FILE
+    path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k, model)) / CHECKPOINT_FILE
     both = evaluate_with_baseline(data, k, path, plots, lens=declared)  # --plots: writable
     where = plots
     if plots is None and write_plots_if_writable(both, path.parent):  # may be read-only
@@ -591,6 +638,7 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     show_default=True,
     help="Runs side by side, one thread each (1: one run at a time, all threads).",
 )
+@model_option
 @augment_option
 @device_options
 @click.option(
@@ -620,6 +668,7 @@ def sweep(
     epochs: int,
     seed: int,
     jobs: int,
+    model: str,
     augment: bool,
     device: str,
     precision: str,
@@ -645,11 +694,14 @@ def sweep(
     same RUNS (which every node must see at the same path; docs/sweep.md).
     Every fold is every fold `todo split` wrote: 18 with --test-env all on
     the paper preset (144 trainings), and results.md then also has a table
-    per held-out environment.
+    per held-out environment. --model corr sweeps the motion-aware model
+    instead; its runs and results go under RUNS/corr/ (results.csv has
+    each run's model and multiply-accumulates per estimate).
 
     \b
     Examples:
       todo sweep
+      todo sweep --model corr --augment
       todo sweep --nf 2-4 --nr 1 --folds 1,2 --epochs 10 --jobs 2
       todo sweep --backend ray --address auto --data /shared/paper --runs /shared/runs
     """
@@ -668,6 +720,7 @@ def sweep(
         device=device,
         precision=precision,
         augment=augment,
+        model=model,
         backend=backend,
         address=address,
         lens=(lens, lens_k1, lens_k2),

@@ -150,6 +150,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
         DatasetError: no folds, or no such fold.
     """
     from thermal_odometry_cli.model.cnn import count_parameters
+    from thermal_odometry_cli.model.zoo import architecture_of, count_macs
 
     model, scale = load_model(checkpoint)
     nf, nr = model.nf, model.nr
@@ -167,6 +168,8 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
         **fields,
         heading_rmse_deg=_heading(frames, nf, allw.start, speeds, s.fps),
         trained_on_this_data=same_data,
+        architecture=architecture_of(model),
+        macs=count_macs(model),
     )
 
 

@@ -102,6 +102,10 @@ def summarize_folds(results: list[WithBaseline]) -> FoldsSummary:
     return FoldsSummary(tuple(results), _medians(results), by_environment)
 
 
+def _flag(model: str) -> str:
+    return "" if model == "paper" else f" --model {model}"
+
+
 def evaluate_folds(
     data: Path,
     runs: Path,
@@ -111,8 +115,10 @@ def evaluate_folds(
     plots: Path | None = None,
     *,
     lens: DeclaredLens | None = None,
+    model: str = "paper",
 ) -> FoldsSummary:
-    """Each fold's own run (``RUNS/nfN-nrR/fold-K``) and the baseline, evaluated and
+    """Each fold's own run (``RUNS/nfN-nrR/fold-K``, ``RUNS/MODEL/nfN-nrR/fold-K`` for
+    another ``model`` than the paper's) and the baseline, evaluated and
     summarised; each fold's plots in ``plots`` (default: its run directory); the
     baseline calibrated through ``lens`` (default equal-angle: the gain alone).
 
@@ -122,18 +128,19 @@ def evaluate_folds(
     """
     if not Path(runs).is_dir():
         raise TrainingError(f"--runs {runs} does not exist: train first (`todo train`)")
-    missing = [k for k in folds if not (run_dir(runs, nf, nr, k) / CHECKPOINT_FILE).exists()]
+    missing = [k for k in folds if not (run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE).exists()]
     if missing:
         which = ", ".join(map(str, missing))
         raise TrainingError(
-            f"no run for fold(s) {which} in {run_dir(runs, nf, nr, missing[0]).parent}; "
-            f"train them first (`todo train --nf {nf} --nr {nr} --fold K`, or without --fold "
+            f"no run for fold(s) {which} in {run_dir(runs, nf, nr, missing[0], model).parent}; "
+            f"train them first (`todo train --nf {nf} --nr {nr}{_flag(model)} --fold K`, or "
+            "without --fold "
             f"for every fold); {len(folds) - len(missing)} of {len(folds)} folds have a run"
         )
     results = []
     cache = ShiftCache()  # the folds share their training acquisitions
     for k in folds:
-        path = run_dir(runs, nf, nr, k) / CHECKPOINT_FILE
+        path = run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE
         both = evaluate_with_baseline(data, k, path, plots, lens=lens, cache=cache)
         if plots is None:  # the run's own directory, which may be read-only
             write_plots_if_writable(both, path.parent)

@@ -94,13 +94,23 @@ class ModelResult(EvalResult):
     Attributes:
         trained_on_this_data: Whether the run's training acquisitions are the data
             it was trained on (its data fingerprint); None for a bare checkpoint.
+        architecture: Which model (``todo train --model``: ``paper``, ``corr``).
+        macs: Its multiply-accumulates per estimate
+            (:func:`~thermal_odometry_cli.model.zoo.count_macs`).
     """
 
     trained_on_this_data: bool | None
+    architecture: str = "paper"
+    macs: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """The result as ``todo eval --json`` prints it, less the baseline."""
-        return {**super().to_dict(), "trained_on_this_data": self.trained_on_this_data}
+        return {
+            **super().to_dict(),
+            "architecture": self.architecture,
+            "macs": self.macs,
+            "trained_on_this_data": self.trained_on_this_data,
+        }
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,11 @@ class TrainingError(ThermalOdometryError):
     """A training run that cannot start, resume, load or be evaluated."""
 
 
-def run_dir(runs: Path, nf: int, nr: int, fold: int) -> Path:
-    """``runs/nf3-nr1/fold-4``."""
-    return Path(runs) / f"nf{nf}-nr{nr}" / f"fold-{fold}"
+def run_dir(runs: Path, nf: int, nr: int, fold: int, model: str = "paper") -> Path:
+    """``runs/nf3-nr1/fold-4`` for the paper's CNN, ``runs/corr/nf3-nr1/fold-4`` for another
+    model (so that runs of different models never meet)."""
+    base = Path(runs) if model == "paper" else Path(runs) / model
+    return base / f"nf{nf}-nr{nr}" / f"fold-{fold}"
 
 
 def read_run_info(directory: Path) -> dict[str, Any] | None:
@@ -78,12 +80,16 @@ def save_checkpoint(
     model: dict[str, Any],
     optimizer: dict[str, Any],
     generator: Any,
+    arch: dict[str, Any] | None = None,
 ) -> None:
     """Write ``checkpoint.pt`` atomically: the state dicts, the generator's state, and
-    what :func:`load_model` needs to rebuild the model (``nf``, ``nr``, ``norm_scale``)."""
+    what :func:`load_model` needs to rebuild the model (``nf``, ``nr``, ``norm_scale``,
+    and ``arch``, the model's name and settings: :func:`~.zoo.arch`; left out for the
+    paper's CNN, so its checkpoints are as before)."""
     import torch
 
     ckpt = {
+        **({"arch": arch} if arch and arch.get("name", "paper") != "paper" else {}),
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "nf": nf,
@@ -180,10 +186,22 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
         TrainingError: the checkpoint cannot be loaded (:func:`load_checkpoint`).
     """
     from thermal_odometry_cli.dataset.windows import NF_RANGE, NR_RANGE
-    from thermal_odometry_cli.model.cnn import ThermalOdometryCNN
+    from thermal_odometry_cli.model.names import model_problem
+    from thermal_odometry_cli.model.zoo import build_model
 
     ckpt = load_checkpoint(checkpoint)
     nf, nr, scale = ckpt["nf"], ckpt["nr"], ckpt["norm_scale"]
+    arch = ckpt.get("arch") or {"name": "paper"}
+    name = arch.get("name") if isinstance(arch, dict) else None
+    pattern = arch.get("reading_pattern", "chess") if isinstance(arch, dict) else None
+    problem = model_problem(name) or (
+        None if pattern in ("chess", "interleaved") else f"reading pattern {pattern!r}"
+    )
+    if problem:
+        raise TrainingError(
+            f"{checkpoint} is a todo checkpoint of a model this todo cannot build ({problem}); "
+            "use the todo that wrote it, or a newer one"
+        )
     bad = [
         f"{name} {value!r}"
         for name, value, ok in (
@@ -202,13 +220,14 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
             f"{checkpoint} is a todo checkpoint with impossible settings ({', '.join(bad)}); "
             "copy or train it again"
         )
-    model = ThermalOdometryCNN(nf, nr)
+    model = build_model(str(name), nf, nr, str(pattern))
     try:
         model.load_state_dict(ckpt["model"])
     except (RuntimeError, KeyError, TypeError, ValueError, AttributeError) as e:
         first = str(e).strip().splitlines()
+        what = "the CNN" if name == "paper" else f"the {name} model"
         raise TrainingError(
-            f"{checkpoint}'s weights do not fit the CNN at Nf={nf}, Nr={nr} "
+            f"{checkpoint}'s weights do not fit {what} at Nf={nf}, Nr={nr} "
             f"({first[-1][:160] if first else type(e).__name__}); copy or train it again"
         ) from None
     model.eval()

@@ -39,18 +39,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
-
-def mirror_dims(reading_pattern: str) -> tuple[int, ...]:
-    """The image axes to flip so that the subpages stay where they are."""
-    from thermal_odometry_cli.mlx90640 import subpage_mask
-
-    mask = subpage_mask(reading_pattern)
-    for dims in ((-1,), (-2, -1)):
-        if (np.flip(mask, dims) == mask).all():
-            return dims
-    raise ValueError(f"no mirror keeps the {reading_pattern} subpages in place")
+from thermal_odometry_cli.mlx90640 import mirror_dims
 
 
 class Augmenter:

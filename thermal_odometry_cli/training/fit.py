@@ -43,7 +43,12 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 # Recipe keys added after the first runs were made: left out of the recipe while
 # at their default, so a run made before they existed is still the same run.
-_LATER_KEYS: dict[str, Any] = {"precision": "fp32", "augment": False}
+_LATER_KEYS: dict[str, Any] = {
+    "precision": "fp32",
+    "augment": False,
+    "model": "paper",
+    "inner_val": False,
+}
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,13 @@ class TrainConfig:
         augment: Physically valid augmentation (:mod:`.augment`; not the
             paper's, part of the recipe).
         resume: Continue an interrupted run instead of refusing it.
+        model: Which model (:data:`~thermal_odometry_cli.model.zoo.MODELS`; the paper's
+            CNN, ``paper``, by default; part of the recipe and of the run directory).
+        inner_val: Hold out, from the fold's training acquisitions, the last one of
+            every environment that has several (:func:`inner_validation_split`), train
+            on the others, and record the RMSE on the held-out ones after every epoch:
+            the number to choose hyperparameters by, which never sees the fold's
+            test acquisitions (part of the recipe).
     """
 
     data: Path = Path("data")
@@ -80,9 +92,15 @@ class TrainConfig:
     precision: str = "fp32"
     augment: bool = False
     resume: bool = False
+    model: str = "paper"
+    inner_val: bool = False
 
     def __post_init__(self) -> None:
         from thermal_odometry_cli.dataset.windows import check_nf_nr
+        from thermal_odometry_cli.model.names import model_problem
+
+        if model_problem(self.model):
+            raise TrainingError(str(model_problem(self.model)))
 
         check_nf_nr(self.nf, self.nr)
         if self.nf < 2:
@@ -100,7 +118,7 @@ class TrainConfig:
 
     @property
     def run_dir(self) -> Path:
-        return run_dir(self.runs, self.nf, self.nr, self.fold)
+        return run_dir(self.runs, self.nf, self.nr, self.fold, self.model)
 
     def recipe(self) -> dict[str, Any]:
         """What makes two runs the same run (paths, device and resume left out)."""
@@ -139,6 +157,7 @@ class RunResult:
     seconds: float = 0.0
     skipped: bool = False
     fold: int = field(kw_only=True)
+    inner_val_rmse: list[float] = field(default_factory=list, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
         """One run of ``todo train --json`` (no seconds for a run finished before)."""
@@ -152,6 +171,7 @@ class RunResult:
             "loss_first": self.losses[0],
             "loss_last": self.losses[-1],
             "seconds": None if self.skipped else round(self.seconds, 3),
+            **({"inner_val_rmse": self.inner_val_rmse} if self.inner_val_rmse else {}),
         }
 
 
@@ -201,6 +221,28 @@ def denormals_flushed() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
+def inner_validation_split(manifest: Manifest, train_ids: list[str]) -> tuple[list[str], list[str]]:
+    """``(fit, validation)``: the training acquisitions split by acquisition for choosing
+    hyperparameters; validation is the last acquisition (by index) of every environment
+    with at least two among ``train_ids``, fit is the rest. Both come from ``train_ids``
+    alone, so nothing the fold holds out can reach them.
+
+    Raises:
+        TrainingError: no environment has two training acquisitions (nothing to hold out).
+    """
+    by_env: dict[str, list[Any]] = {}
+    for a in manifest.acquisitions:
+        if a.id in train_ids:
+            by_env.setdefault(a.environment, []).append(a)
+    val = sorted(max(accs, key=lambda a: a.index).id for accs in by_env.values() if len(accs) > 1)
+    if not val:
+        raise TrainingError(
+            "--inner-val needs an environment with at least 2 training acquisitions "
+            "(one is held out for validation); this fold has none"
+        )
+    return [i for i in train_ids if i not in val], val
+
+
 def prepare(config: TrainConfig, train_ids: list[str]) -> tuple[Any, Any, Any]:
     """The training windows (normalised), their labels and the normalisation."""
     from thermal_odometry_cli.dataset.reader import load_frames
@@ -234,7 +276,8 @@ def train(
     import torch
 
     from thermal_odometry_cli.dataset.split import fold
-    from thermal_odometry_cli.model.cnn import TARGET_SCALE, ThermalOdometryCNN, count_parameters
+    from thermal_odometry_cli.model.cnn import TARGET_SCALE, count_parameters
+    from thermal_odometry_cli.model.zoo import arch, build_model
     from thermal_odometry_cli.progress import progress_bar
 
     out = config.run_dir
@@ -271,6 +314,7 @@ def train(
                 info["params"],
                 skipped=True,
                 fold=config.fold,
+                inner_val_rmse=list(info.get("inner_validation", {}).get("rmse", [])),
             )
         if not config.resume:
             raise TrainingError(
@@ -287,7 +331,12 @@ def train(
         losses = list(info["losses"])
         epoch_seconds = list(info.get("epoch_seconds", []))
 
-    x_np, y_np, norm = prepare(config, train_ids)
+    fit_ids, val_ids = (
+        inner_validation_split(manifest, train_ids) if config.inner_val else (train_ids, [])
+    )
+    x_np, y_np, norm = prepare(config, fit_ids)
+    val = _validation_windows(config, val_ids, norm) if val_ids else None
+    val_rmse: list[float] = list((info or {}).get("inner_validation", {}).get("rmse", []))
     # before torch starts its worker threads, so that they inherit the mode
     with denormals_flushed():
         threads = set_threads(config.threads)
@@ -295,7 +344,8 @@ def train(
             torch.backends.cudnn.deterministic = True
             torch.backends.cudnn.benchmark = False
         torch.manual_seed(config.seed)
-        model = ThermalOdometryCNN(config.nf, config.nr).to(device)
+        pattern = manifest.sensor.reading_pattern
+        model = build_model(config.model, config.nf, config.nr, pattern).to(device)
         opt = make_optimizer(model, config.lr)
         gen = torch.Generator().manual_seed(config.seed)
         start_epoch = 0
@@ -325,9 +375,11 @@ def train(
             "data_fingerprint": fp,
             "train_acquisitions": train_ids,
             "test_acquisitions": test_ids,
+            **({"fit_acquisitions": fit_ids} if val_ids else {}),
             "normalisation": {"per_window_mean_removed": True, "scale": norm.scale},
             "n_windows": n,
             "params": count_parameters(model),
+            **({"arch": arch(config.model, pattern)} if config.model != "paper" else {}),
             "threads": threads,
             "device": device.type,
         }
@@ -353,6 +405,10 @@ def train(
             epoch_seconds.append(round(time.perf_counter() - t_epoch, 3))
             bar.update(1)
             bar.set_postfix_str(f"loss {losses[-1]:.5f}")
+            if val is not None:
+                val_rmse.append(_rmse(model, *val))
+                run_info["inner_validation"] = {"acquisitions": val_ids, "rmse": val_rmse}
+                bar.set_postfix_str(f"loss {losses[-1]:.5f}, inner val {val_rmse[-1]:.2f} deg/s")
             _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
         bar.close()
         return RunResult(
@@ -363,7 +419,37 @@ def train(
             count_parameters(model),
             time.perf_counter() - t0,
             fold=config.fold,
+            inner_val_rmse=val_rmse,
         )
+
+
+def _validation_windows(config: TrainConfig, val_ids: list[str], norm: Any) -> tuple[Any, Any]:
+    """The inner validation windows (normalised as the training windows) and labels."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import make_windows
+
+    w = make_windows(load_frames(config.data, acquisitions=val_ids), config.nf, config.nr)
+    return norm.apply(w.x), w.y
+
+
+def _rmse(model: Any, x: Any, y: Any, batch: int = 1024) -> float:
+    """The model's RMSE (deg/s) on normalised windows ``x``; leaves it in training mode."""
+    import numpy as np
+    import torch
+
+    from thermal_odometry_cli.model.cnn import TARGET_SCALE
+
+    device = next(model.parameters()).device
+    model.eval()
+    with torch.no_grad():
+        pred = np.concatenate(
+            [
+                model(torch.from_numpy(x[i : i + batch]).to(device)).float().cpu().numpy()
+                for i in range(0, len(x), batch)
+            ]
+        )
+    model.train()
+    return float(np.sqrt(np.mean((pred * TARGET_SCALE - y) ** 2)))
 
 
 @dataclass(frozen=True)
@@ -481,6 +567,7 @@ def _save(
         model=model.state_dict(),
         optimizer=opt.state_dict(),
         generator=gen.get_state(),
+        arch=run_info.get("arch"),
     )
     info = {
         **run_info,

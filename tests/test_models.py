@@ -1,0 +1,220 @@
+"""``todo train --model``: the model zoo, the motion-aware ``corr`` model, what each costs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from thermal_odometry_cli.cli import cli as main
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_checkpoint, load_model
+from thermal_odometry_cli.model.cnn import count_parameters, input_shape
+from thermal_odometry_cli.model.corr import MotionCorrNet, fft_macs
+from thermal_odometry_cli.model.zoo import MODELS, build_model, count_macs
+from thermal_odometry_cli.training.fit import TrainConfig, train
+
+# conv1 24*32*6*3*25 + conv2 12*16*16*6*25 + fc 3072*120 + 120*80 + 80*1, worked out by hand
+PAPER_MACS_NF3_NR1 = 345_600 + 460_800 + 368_640 + 9_600 + 80
+
+
+def test_the_paper_cnn_costs_the_macs_worked_out_by_hand() -> None:
+    assert count_macs(build_model("paper", 3, 1)) == PAPER_MACS_NF3_NR1 == 1_184_720
+
+
+def test_corr_costs_at_most_the_paper_cnn_at_nf3_nr1() -> None:
+    m = build_model("corr", 3, 1)
+    assert isinstance(m, MotionCorrNet)
+    macs = count_macs(m)
+    # by hand: the head (Linear layers, run for the window and its mirror) and the rest
+    head = 2 * (m.n_inputs * 32 + 32 * 32 + 32)
+    pairs, regions, k = 2, m.n_masks * m.row_bands, 33
+    by_hand = (
+        (pairs + pairs * m.n_masks) * 24 * fft_macs(64)  # the rows' FFTs
+        + pairs * m.n_masks * 3 * 24 * k * 4  # the cross spectra, 3 vertical offsets
+        + pairs * regions * 3 * (k * 6 + fft_macs(64) + 2 * 33)  # whitening, inverse, sharpness
+    )
+    assert macs == head + by_hand
+    assert macs <= PAPER_MACS_NF3_NR1
+
+
+def test_fft_macs_counts_a_real_fft_as_half_a_complex_one() -> None:
+    # 64 real points: a 32-point complex FFT, 16 * log2(32) = 80 complex multiplies (320 real),
+    # plus 32 twiddles of the split (128 real)
+    assert fft_macs(64) == 64 * 5 + 128
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+@pytest.mark.parametrize(("nf", "nr"), [(2, 1), (3, 1), (7, 1), (3, 2), (3, 3), (5, 4)])
+def test_every_model_maps_a_batch_of_windows_to_one_speed_each(name: str, nf: int, nr: int) -> None:
+    torch.manual_seed(0)
+    m = build_model(name, nf, nr)
+    y = m(torch.randn(5, nf, *input_shape(nr)))
+    assert y.shape == (5,)
+    assert torch.isfinite(y).all()
+
+
+@pytest.mark.parametrize("pattern", ["chess", "interleaved"])
+@pytest.mark.parametrize(("nf", "nr"), [(3, 1), (2, 1), (4, 2), (3, 3)])
+def test_corr_gives_the_negated_speed_for_the_mirrored_window_untrained(
+    pattern: str, nf: int, nr: int
+) -> None:
+    torch.manual_seed(1)
+    m = MotionCorrNet(nf, nr, pattern)
+    with torch.no_grad():  # random weights, far from trained: the symmetry is by construction
+        for p in m.head.parameters():
+            p.normal_()
+    x = torch.randn(8, nf, *input_shape(nr))
+    y = m(x)
+    mirrored = m(x.flip(m.mirror))
+    assert y.abs().min() > 1e-3  # not trivially zero
+    assert torch.allclose(mirrored, -y, atol=1e-5 * float(y.detach().abs().max()))
+
+
+def test_corr_does_not_change_with_the_scene_contrast() -> None:
+    torch.manual_seed(2)
+    m = MotionCorrNet(3, 1)
+    x = torch.randn(4, 3, 24, 32)
+    assert torch.allclose(m(3.0 * x), m(x), atol=1e-6)
+    assert torch.allclose(m(0.1 * x), m(x), atol=1e-6)
+
+
+@pytest.mark.parametrize("shift", [-9, -3, 0, 4, 14])
+def test_the_correlation_surface_peaks_at_the_shift_of_a_pure_shift(shift: int) -> None:
+    """A scene moving ``shift`` px a frame to the right: every region's surface, at no
+    vertical offset, is highest at lag ``-shift`` (lag l pairs x with x - l)."""
+    rng = np.random.default_rng(3)
+    wide = rng.normal(size=(24, 32 + 3 * 20))
+    frames = np.stack([wide[:, 30 - t * shift : 62 - t * shift] for t in range(3)])
+    m = MotionCorrNet(3, 1, bands=(1, 1))
+    with torch.no_grad():
+        c = m.surfaces(torch.from_numpy(frames[None]).float())  # (1, 2, masks, 1, 3, S)
+    lags = np.arange(-m.max_shift, m.max_shift + 1)
+    peaks = lags[c[0, :, :, 0, 1].argmax(-1).numpy()]
+    assert (peaks == -shift).all(), peaks
+    # and the peak is at no vertical offset
+    assert (c[0, :, :, 0].amax(-1).argmax(-1) == 1).all()
+
+
+@pytest.fixture(scope="module")
+def corr_run(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``corr`` trained 4 epochs on fold 1 of the tiny preset, with augmentation."""
+    runs = tmp_path_factory.mktemp("corr-runs")
+    r = train(
+        TrainConfig(data=tiny_with_folds, runs=runs, fold=1, epochs=4, model="corr", augment=True)
+    )
+    return r.run_dir
+
+
+def test_corr_runs_live_under_their_model_and_record_it(corr_run: Path) -> None:
+    assert corr_run.parts[-3:] == ("corr", "nf3-nr1", "fold-1")
+    ckpt = load_checkpoint(corr_run / CHECKPOINT_FILE)
+    assert ckpt["arch"] == {"name": "corr", "reading_pattern": "chess"}
+    info = json.loads((corr_run / "run.json").read_text())
+    assert info["recipe"]["model"] == "corr"
+    model, _ = load_model(corr_run / CHECKPOINT_FILE)
+    assert isinstance(model, MotionCorrNet)
+    assert info["params"] == count_parameters(model)
+
+
+def test_a_paper_checkpoint_carries_no_model_name(tiny_with_folds: Path, tmp_path: Path) -> None:
+    r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1))
+    assert "arch" not in load_checkpoint(r.run_dir / CHECKPOINT_FILE)
+    assert "model" not in json.loads((r.run_dir / "run.json").read_text())["recipe"]
+    assert r.run_dir == tmp_path / "nf3-nr1" / "fold-1"
+
+
+def test_corr_trained_on_tiny_beats_the_mean_and_mirrors(
+    corr_run: Path, tiny_with_folds: Path
+) -> None:
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+
+    r = evaluate_model(tiny_with_folds, 1, corr_run / CHECKPOINT_FILE)
+    assert r.architecture == "corr" and r.macs == count_macs(build_model("corr", 3, 1))
+    assert r.rmse < 0.5 * r.rmse_mean_predictor, (r.rmse, r.rmse_mean_predictor)
+    # the held-out windows mirrored with the label negated: the negated speeds
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import make_windows
+    from thermal_odometry_cli.evaluation.evaluate import predict
+
+    model, scale = load_model(corr_run / CHECKPOINT_FILE)
+    frames = load_frames(tiny_with_folds, acquisitions=list(r.test_acquisitions))
+    w = make_windows(frames, 3, 1)
+    pred = predict(model, scale, w.x)
+    mirrored = predict(model, scale, np.ascontiguousarray(np.flip(w.x, (-2, -1))))
+    np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
+
+
+def test_todo_train_and_eval_take_a_model(corr_run: Path, tiny_with_folds: Path) -> None:
+    runs = corr_run.parents[2]
+    out = CliRunner().invoke(
+        main,
+        [
+            "eval",
+            "--fold",
+            "1",
+            "--model",
+            "corr",
+            "--data",
+            str(tiny_with_folds),
+            "--runs",
+            str(runs),
+            "--plots",
+            str(runs / "plots"),
+            "--json",
+        ],
+    )
+    assert out.exit_code == 0, out.output
+    d = json.loads(out.output)
+    assert (d["architecture"], d["macs"]) == ("corr", count_macs(build_model("corr", 3, 1)))
+    bad = CliRunner().invoke(main, ["train", "--model", "resnet", "--data", str(tiny_with_folds)])
+    assert bad.exit_code == 2 and "'resnet' is not one of 'paper', 'corr'" in bad.output
+    both = CliRunner().invoke(
+        main,
+        ["eval", "--fold", "1", "--model", "corr", "--run", str(corr_run), "--data", "x"],
+    )
+    assert both.exit_code == 2 and "knows its own model" in both.output
+
+
+def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
+    tiny_with_folds: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import thermal_odometry_cli.dataset.reader as reader
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.split import fold
+
+    real = reader.load_frames
+    asked: list[tuple[str, ...] | None] = []
+
+    def spy(root: Path, *, acquisitions: object = None, **kw: object) -> object:
+        asked.append(None if acquisitions is None else tuple(acquisitions))  # type: ignore[arg-type]
+        return real(root, acquisitions=acquisitions, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(reader, "load_frames", spy)
+    r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=2, inner_val=True))
+    f = fold(Manifest.read(tiny_with_folds), 1)
+    assert asked and all(a is not None and not set(a) & set(f.test) for a in asked), asked
+    info = json.loads((r.run_dir / "run.json").read_text())
+    val = info["inner_validation"]["acquisitions"]
+    assert val == ["garden-03"]  # the only environment with two training acquisitions
+    assert sorted([*info["fit_acquisitions"], *val]) == sorted(f.train)
+    assert not set(info["fit_acquisitions"]) & set(val)
+    assert len(r.inner_val_rmse) == 2 and all(v > 0 for v in r.inner_val_rmse)
+    assert info["recipe"]["inner_val"] is True
+
+
+def test_the_inner_validation_split_takes_the_last_of_each_environment(tmp_path: Path) -> None:
+    from tests.factories import write_dataset
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.training.fit import TrainingError, inner_validation_split
+
+    write_dataset(tmp_path, {"lab": [10, 10, 10], "garden": [10, 10], "kitchen": [10]})
+    m = Manifest.read(tmp_path)
+    ids = ["lab-01", "lab-02", "lab-03", "garden-02", "kitchen-01"]
+    fit, val = inner_validation_split(m, ids)
+    assert (fit, val) == (["lab-01", "lab-02", "garden-02", "kitchen-01"], ["lab-03"])
+    with pytest.raises(TrainingError, match="at least 2 training acquisitions"):
+        inner_validation_split(m, ["lab-01", "garden-01"])
