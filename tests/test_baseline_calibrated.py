@@ -412,14 +412,15 @@ def test_todo_baseline_prints_the_calibration_after_the_raw_numbers(
     lines = format_baseline(ideal1).splitlines()  # what todo baseline prints
     assert lines[0] == "fold 1 (garden-01), phase-correlation, Nf=3 Nr=1, 0 parameters, 324 windows"
     assert lines[1].startswith("  RMSE 1.80 deg/s   MAE 1.53 deg/s")
-    assert lines[15] == (
+    assert lines[16] == (
         "calibrated on fold 1's training acquisitions only: lens equal-angle (55 x 35 deg, "
         "k1 0, k2 0), gain 1.0024, offsets -0.89 deg/s where the estimate is >= 0 and +0.60 "
         "deg/s where it is < 0; fitted on 1620 windows of 5 training acquisitions, 219 of them "
         "outliers given no weight (RMSE there 17.63 -> 17.55 deg/s)"
     )
-    assert lines[16].startswith("  RMSE 1.65 deg/s   MAE 1.39 deg/s")
-    assert len(lines) == 15 + 1 + 14  # the raw report, the calibration, the calibrated numbers
+    assert lines[17].startswith("  RMSE 1.65 deg/s   MAE 1.39 deg/s")
+    # the raw report (the bound's line with it: simulated), the calibration, the calibrated
+    assert len(lines) == 16 + 1 + 15
 
 
 def test_declaring_the_recorded_lens_calibrates_the_realistic_baseline(

@@ -13,6 +13,7 @@ from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
+from thermal_odometry_cli.evaluation.bound import window_bounds
 from thermal_odometry_cli.evaluation.calibration import ShiftCache
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
@@ -86,9 +87,10 @@ def _metrics(
     model: str,
     y: np.ndarray,
     pred: np.ndarray,
+    bound: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The fields of an :class:`EvalResult` for predictions ``pred`` of labels ``y`` on
-    fold ``f``, less the heading errors."""
+    fold ``f``, less the heading errors; ``bound``: each window's Cramér-Rao bound."""
     s = manifest.sensor
     m = regression_metrics(
         y,
@@ -96,6 +98,7 @@ def _metrics(
         train_mean=_train_mean(data, list(f.train), nf),
         fov_x_deg=s.fov_deg[0],
         fps=s.fps,
+        bound=bound,
     )
     return {
         "fold": f.fold,
@@ -161,7 +164,8 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     w = make_windows(frames, nf, nr)
     pred = predict(model, scale, w.x)
     s = manifest.sensor
-    fields = _metrics(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred)
+    bound = window_bounds(data, frames, w.start, nf)
+    fields = _metrics(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred, bound)
     allw = _all_windows(frames, nf, nr)
     speeds = predict(model, scale, allw.x)
     return ModelResult(
@@ -227,7 +231,8 @@ def evaluate_baseline(
     every = window_speeds(frames.pixels, allw.start, n, s.fov_deg[0], s.fps, chess=chess)
     at = np.searchsorted(allw.start, w.start)
     pred = every[at]
-    fields = _metrics(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred)
+    bound = window_bounds(data, frames, w.start, n)
+    fields = _metrics(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred, bound)
     heading = _heading(frames, n, allw.start, every, s.fps)
     if remap is None:
         return BaselineResult(**fields, heading_rmse_deg=heading)
@@ -237,7 +242,7 @@ def evaluate_baseline(
             frames.pixels, allw.start, n, s.fov_deg[0], s.fps, chess=chess, remap=remap
         )
     every = c.apply(every)
-    cal = _metrics(data, manifest, f, nf, nr, 0, CALIBRATED_MODEL, w.y, every[at])
+    cal = _metrics(data, manifest, f, nf, nr, 0, CALIBRATED_MODEL, w.y, every[at], bound)
     calibrated = EvalResult(**cal, heading_rmse_deg=_heading(frames, n, allw.start, every, s.fps))
     return BaselineResult(**fields, heading_rmse_deg=heading, calibration=c, calibrated=calibrated)
 

@@ -69,6 +69,16 @@ def _medians(results: list[WithBaseline]) -> dict[str, Any]:
     median["baseline_gain"] = (
         statistics.median(cal.fit.gain for _, cal in calibrated) if whole else None
     )
+    # the bound and each estimator's efficiency against it, on simulated data only
+    if all(r.result.bound_rms is not None for r in results):
+        median["bound_rms"] = statistics.median(r.result.bound_rms or 0.0 for r in results)
+        for key, of in (
+            ("efficiency", [r.result for r in results]),
+            ("baseline_efficiency", [r.baseline for r in results]),
+            ("baseline_calibrated_efficiency", [b for b, _ in calibrated] if whole else []),
+        ):
+            effs = [e.efficiency for e in of if e.efficiency is not None]
+            median[key] = statistics.median(effs) if effs and len(effs) == len(results) else None
     horizons = results[0].result.heading_rmse_deg or {}
     median["heading_rmse_deg"] = {
         h: statistics.median(r.result.heading_rmse_deg[h] for r in results) for h in horizons

@@ -17,6 +17,7 @@ def regression_metrics(
     fov_x_deg: float,
     fps: float,
     cols: int = 32,
+    bound: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Errors of speed predictions, in deg/s and in image pixels per frame.
 
@@ -24,11 +25,14 @@ def regression_metrics(
         y_true, y_pred: Labels and predictions, deg/s.
         train_mean: The mean training label (the trivial predictor's answer).
         fov_x_deg, fps, cols: To convert deg/s to pixels of image motion per frame.
+        bound: Each window's Cramér-Rao bound (deg/s), where known (simulated data).
 
     Returns:
         ``n_windows``, ``mse`` ((deg/s)^2), ``rmse``, ``mae`` (deg/s),
         ``mse_normalized`` (MSE of speed / 200), ``rmse_px``,
-        ``rmse_mean_predictor`` and ``per_speed`` (by |true speed|).
+        ``rmse_mean_predictor`` and ``per_speed`` (by |true speed|); with ``bound``,
+        also ``bound_rms`` (the bounds' RMS) and ``efficiency`` (RMSE / bound RMS),
+        overall and in each ``per_speed`` entry (``bound``, ``efficiency``).
 
     Example:
         >>> m = regression_metrics(np.array([20.0, -20.0]), np.array([22.0, -16.0]),
@@ -52,9 +56,11 @@ def regression_metrics(
                 "rmse": float(np.sqrt(np.mean(e**2))),
                 "mae": float(np.mean(np.abs(e))),
                 "bias": float(np.mean(e * np.sign(y_true[m]))),
+                **({} if bound is None else _efficiency(e, bound[m], "bound")),
             }
         )
     return {
+        **({} if bound is None else _efficiency(err, bound, "bound_rms")),
         "n_windows": len(err),
         "mse": mse,
         "rmse": float(np.sqrt(mse)),
@@ -64,6 +70,17 @@ def regression_metrics(
         "rmse_mean_predictor": float(np.sqrt(np.mean((y_true - train_mean) ** 2))),
         "per_speed": per_speed,
     }
+
+
+def _efficiency(err: np.ndarray, bound: np.ndarray, name: str) -> dict[str, float]:
+    """The bounds' RMS (as ``name``) and the RMSE over it (``efficiency``).
+
+    Example:
+        >>> _efficiency(np.array([3.0, -3.0]), np.array([1.0, 1.0]), "bound")
+        {'bound': 1.0, 'efficiency': 3.0}
+    """
+    b = float(np.sqrt(np.mean(np.asarray(bound, np.float64) ** 2)))
+    return {name: b, "efficiency": float(np.sqrt(np.mean(err**2))) / b}
 
 
 def heading_errors(

@@ -28,11 +28,20 @@ def _metric_lines(r: EvalResult) -> list[str]:
     if r.heading_rmse_deg:
         h = ", ".join(f"{k} {v:.1f} deg" for k, v in r.heading_rmse_deg.items())
         lines.append(f"  heading error (RMS) after {h}")
-    lines.append("  |speed|  windows    RMSE     MAE    bias")
+    bound = r.bound_rms is not None
+    if bound:
+        lines.append(
+            f"  Cramer-Rao bound (simulated scene known) RMS {r.bound_rms:.3f} deg/s: "
+            f"efficiency (RMSE / bound) {r.efficiency:.1f}"
+        )
+    lines.append(
+        "  |speed|  windows    RMSE     MAE    bias" + ("   bound    eff" if bound else "")
+    )
     for p in r.per_speed:
+        extra = f"  {p['bound']:6.3f}  {p['efficiency']:5.1f}" if bound else ""
         lines.append(
             f"  {p['speed']:7.1f}  {p['n']:7d}  {p['rmse']:6.2f}  "
-            f"{p['mae']:6.2f}  {p['bias']:+6.2f}"
+            f"{p['mae']:6.2f}  {p['bias']:+6.2f}{extra}"
         )
     return lines
 

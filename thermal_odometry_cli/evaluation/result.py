@@ -46,6 +46,10 @@ class EvalResult:
         per_speed: Its errors by |speed|: ``speed``, ``n``, ``rmse``, ``mae``, ``bias``.
         heading_rmse_deg: The odometry's heading error (RMS, deg) by horizon (``"1s"``...).
         y, pred: The windows' labels and predictions (deg/s), for the plots.
+        bound_rms: On simulated data, the RMS over the windows of each window's
+            Cramér-Rao bound (deg/s; :mod:`~thermal_odometry_cli.evaluation.bound`);
+            None on recorded data, whose scene is unknown.
+        efficiency: ``rmse / bound_rms`` (1 is the bound; None without a bound).
     """
 
     fold: int
@@ -65,9 +69,17 @@ class EvalResult:
     heading_rmse_deg: dict[str, float]
     y: np.ndarray = field(repr=False, compare=False)
     pred: np.ndarray = field(repr=False, compare=False)
+    bound_rms: float | None = field(default=None, kw_only=True)
+    efficiency: float | None = field(default=None, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
-        """The result as ``todo baseline --json`` prints it (no arrays)."""
+        """The result as ``todo baseline --json`` prints it (no arrays); ``bound_rms`` and
+        ``efficiency`` only on simulated data (absent, not zero, on a recording)."""
+        bound = (
+            {"bound_rms": self.bound_rms, "efficiency": self.efficiency}
+            if self.bound_rms is not None
+            else {}
+        )
         return {
             "fold": self.fold,
             "test_acquisitions": list(self.test_acquisitions),
@@ -84,6 +96,7 @@ class EvalResult:
             "rmse_mean_predictor": self.rmse_mean_predictor,
             "per_speed": [dict(p) for p in self.per_speed],
             "heading_rmse_deg": dict(self.heading_rmse_deg),
+            **bound,
         }
 
 
@@ -143,7 +156,7 @@ class BaselineResult(EvalResult):
 def _metrics_only(r: EvalResult) -> dict[str, Any]:
     """What differs between a raw and a calibrated baseline on the same fold and windows."""
     d = r.to_dict()
-    return {k: d[k] for k in CALIBRATED_KEYS}
+    return {k: d[k] for k in (*CALIBRATED_KEYS, "efficiency") if k in d}
 
 
 class WithBaseline(NamedTuple):
@@ -156,8 +169,9 @@ class WithBaseline(NamedTuple):
         """``todo eval --json``: the model's result, the baseline's main numbers beside it,
         raw and (``baseline.calibrated``, with ``baseline.calibration``) calibrated."""
         base = self.baseline.to_dict()
-        shown = {k: base[k] for k in BASELINE_KEYS}
+        keys = (*BASELINE_KEYS, "efficiency")
+        shown = {k: base[k] for k in keys if k in base}
         cal = base.get("calibrated")
-        shown["calibrated"] = None if cal is None else {k: cal[k] for k in BASELINE_KEYS}
+        shown["calibrated"] = None if cal is None else {k: cal[k] for k in keys if k in cal}
         shown["calibration"] = base.get("calibration")
         return {**self.result.to_dict(), "baseline": shown}

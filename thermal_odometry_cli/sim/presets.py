@@ -186,6 +186,33 @@ class SimulateConfig:
         if self.sensor.noise_scale < 0:
             raise SimulationError(f"noise_scale must be >= 0, got {self.sensor.noise_scale!r}")
 
+    @classmethod
+    def from_record(cls, record: dict[str, Any], data: Path = Path("data")) -> SimulateConfig:
+        """The settings a dataset's ``simulator`` record (:meth:`to_dict`) was made with, so
+        that its acquisitions can be simulated again (:class:`AcquisitionSim`) exactly.
+
+        Raises:
+            SimulationError: the record is not one this simulator wrote.
+        """
+        try:
+            return cls(
+                data=Path(data),
+                preset=str(record["preset"]),
+                seed=int(record["seed"]),
+                speeds_dps=tuple(float(v) for v in record["speeds_dps"]),
+                accel_dps2=float(record["accel_dps2"]),
+                limits_deg=tuple(float(v) for v in record["limits_deg"]),  # type: ignore[arg-type]
+                sensor=SensorParams(**record["sensor"]),
+                servo=ServoParams(**record["servo"]),
+                counts={e: [int(n) for n in v] for e, v in record["counts"].items()},
+                physics=str(record.get("physics", "ideal")),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise SimulationError(
+                f"the dataset's simulator record cannot be simulated again ({e}): it was made "
+                "by another version of the simulator, or edited"
+            ) from None
+
     @property
     def total_frames(self) -> int:
         assert self.counts is not None

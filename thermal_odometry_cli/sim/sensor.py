@@ -289,13 +289,7 @@ class Camera:
         """
         p = self.params
         ts = self.subpage_s
-        h = heading_at(np.concatenate([t_start, t_start + ts, t_start + 2 * ts])).reshape(3, -1)
-        sub = []
-        for s in (0, 1):
-            v = self._scene(h[s], h[s + 1], t_start + (s + 0.5) * ts)
-            self._movers(v, t_start + (s + 0.5) * ts, h[s], h[s + 1])
-            sub.append(v)
-        temps = np.where(self.mask1[None], sub[1], sub[0])
+        temps = self._seen(t_start, heading_at)
         if numbers is None:
             numbers = self._next + np.arange(len(t_start))
         self._next = int(numbers[-1]) + 1 if len(numbers) else self._next
@@ -309,6 +303,39 @@ class Camera:
             temps += noise * (p.noise_rms_c * self.gain)[None]
         pixels = np.clip(np.rint(temps * 100), PIXEL_MIN_C * 100, PIXEL_MAX_C * 100)
         return pixels.astype(np.int16), np.rint(ta * 100).astype(np.int16)
+
+    def _seen(
+        self, t_start: np.ndarray, heading_at: Callable[[np.ndarray], np.ndarray]
+    ) -> np.ndarray:
+        """(n, 24, 32) float: what each pixel sees of the world (static scene and movers)
+        over its subpage's exposure, for frames starting at ``t_start``."""
+        ts = self.subpage_s
+        h = heading_at(np.concatenate([t_start, t_start + ts, t_start + 2 * ts])).reshape(3, -1)
+        sub = []
+        for s in (0, 1):
+            v = self._scene(h[s], h[s + 1], t_start + (s + 0.5) * ts)
+            self._movers(v, t_start + (s + 0.5) * ts, h[s], h[s + 1])
+            sub.append(v)
+        return np.asarray(np.where(self.mask1[None], sub[1], sub[0]))
+
+    def mean_frames(
+        self, t_start: np.ndarray, heading_at: Callable[[np.ndarray], np.ndarray]
+    ) -> np.ndarray:
+        """(n, 24, 32) float degC: the frames :meth:`frames` renders, without their temporal
+        noise and rounding, and without what does not depend on the motion: the fixed
+        pattern and Ta's leak (the residuals of calibration are taken against the settled
+        ambient instead of Ta's wander). For the Cramér-Rao bound: two of these at two
+        speeds differ as the camera's mean frames do. Stateless: any frames, any order.
+        """
+        temps = self._seen(t_start, heading_at)
+        settled = self.world.ambient_c + self.params.ta_self_heating_c
+        self._residuals(temps, np.full(len(t_start), settled))
+        return temps
+
+    def pixel_noise_var(self) -> np.ndarray:
+        """(24, 32) the variance (degC^2) of each reported pixel about its mean frame: the
+        temporal noise and the rounding to 0.01 degC (uniform: 0.01^2 / 12)."""
+        return np.asarray((self.params.noise_rms_c * self.gain) ** 2 + 0.01**2 / 12)
 
     @property
     def subpage_s(self) -> float:
