@@ -5,7 +5,7 @@ Run on demand (not part of the test suite; each CNN fold trains 40 epochs, about
 minutes on 2 cores):
 
     python -m tests.benchmarks.physics_results --physics realistic --data paper-real \\
-        --runs runs-real --out results-real [--augment] [--folds 13-18] [--no-cnn]
+        --runs runs-real --out results-real [--augment] [--model corr] [--folds 13-18] [--no-cnn]
     python -m tests.benchmarks.physics_results --report results-real results-ideal
 
 Simulates the ``paper`` preset with ``--physics`` into --data if it is not there,
@@ -62,7 +62,17 @@ def _declared_lens(manifest: Manifest) -> DeclaredLens:
 
 
 def _summary(r: dict[str, Any]) -> dict[str, Any]:
-    keep = ("rmse", "mse_normalized", "per_speed", "heading_rmse_deg", "n_windows")
+    keep = (
+        "rmse",
+        "mse_normalized",
+        "per_speed",
+        "heading_rmse_deg",
+        "n_windows",
+        "bound_rms",
+        "efficiency",
+        "params",
+        "macs",
+    )
     return {k: r[k] for k in keep if k in r}
 
 
@@ -78,6 +88,8 @@ def _rows(folder: Path) -> dict[str, dict[int, dict[str, Any]]]:
 ESTIMATORS = (
     ("CNN", "cnn", "cnn"),
     ("CNN --augment", "cnn-augment", "cnn"),
+    ("corr", "corr", "cnn"),
+    ("corr --augment", "corr-augment", "cnn"),
     ("baseline raw", "baseline", "baseline"),
     ("baseline calibrated", "baseline", "calibrated"),
 )
@@ -91,12 +103,13 @@ def report(folders: list[Path]) -> None:
         physics = next(iter(next(iter(rows.values())).values()))["physics"]
         by_physics[physics] = rows
     envs = ("lab", "dining", "kitchen", "garden")
-    print("| held out | physics | " + " | ".join(name for name, _, _ in ESTIMATORS) + " |")
-    print("|---|---|" + "---|" * len(ESTIMATORS))
+    shown = [e for e in ESTIMATORS if any(e[1] in rows for rows in by_physics.values())]
+    print("| held out | physics | " + " | ".join(name for name, _, _ in shown) + " |")
+    print("|---|---|" + "---|" * len(shown))
     for env in envs:
         for physics, rows in by_physics.items():
             cells = [env, physics]
-            for _, kind, key in ESTIMATORS:
+            for _, kind, key in shown:
                 vals = [
                     r[key]["rmse"]
                     for r in rows.get(kind, {}).values()
@@ -119,6 +132,66 @@ def report(folders: list[Path]) -> None:
                 b = [p["bias"] for r in garden for p in r[key]["per_speed"] if p["speed"] == v]
                 cells.append(f"{statistics.median(b):+.1f}" if b else "-")
             print("| " + " | ".join(cells) + " |")
+    efficiency(by_physics)
+
+
+def efficiency(by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]]) -> None:
+    """The median bound and each estimator's median efficiency (RMSE / bound) by |speed| over
+    the garden folds and over the indoor ones, where the rows carry the bound; and a plot,
+    ``efficiency-by-speed.png``, in the working directory."""
+    speeds = list(range(20, 201, 20))
+    lines: dict[str, list[float]] = {}
+    for group, test in (("garden", lambda h: h.startswith("garden")), ("indoor", None)):
+        rows_out = []
+        for physics, rows in by_physics.items():
+            for name, kind, key in ESTIMATORS:
+                sel = [
+                    r
+                    for r in rows.get(kind, {}).values()
+                    if r.get(key)
+                    and "bound_rms" in r[key]
+                    and (test(r["held_out"]) if test else not r["held_out"].startswith("garden"))
+                ]
+                if not sel:
+                    continue
+                eff = []
+                for v in speeds:
+                    e = [
+                        p["efficiency"] for r in sel for p in r[key]["per_speed"] if p["speed"] == v
+                    ]
+                    eff.append(statistics.median(e) if e else float("nan"))
+                bound = statistics.median(r[key]["bound_rms"] for r in sel)
+                overall = statistics.median(r[key]["efficiency"] for r in sel)
+                rows_out.append((physics, name, len(sel), bound, overall, eff))
+                lines[f"{name} ({physics}, {group})"] = eff
+        if not rows_out:
+            continue
+        print()
+        print(f"Efficiency (RMSE / Cramér-Rao bound, median over the {group} folds) by |speed|:")
+        print()
+        print("| physics | estimator | folds | bound RMS (deg/s) | overall | "
+              + " | ".join(map(str, speeds)) + " |")  # fmt: skip
+        print("|---|---|---|---|---|" + "---|" * len(speeds))
+        for physics, name, n, bound, overall, eff in rows_out:
+            cells = [physics, name, str(n), f"{bound:.3f}", f"{overall:.1f}"]
+            print("| " + " | ".join(cells + [f"{e:.1f}" for e in eff]) + " |")
+    if lines:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for label, eff in lines.items():
+            ax.plot(speeds, eff, marker="o", label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("|speed| (deg/s)")
+        ax.set_ylabel("RMSE / Cramér-Rao bound")
+        ax.set_title("Efficiency against the bound (simulated; median over folds)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig("efficiency-by-speed.png", dpi=120)
+        print("\nwrote efficiency-by-speed.png")
 
 
 def main() -> None:
@@ -135,6 +208,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--augment", action="store_true")
+    ap.add_argument("--model", default="paper", help="todo train --model (paper: the CNN)")
     ap.add_argument("--no-cnn", action="store_true", help="the baseline only")
     args = ap.parse_args()
     if not (args.data / MANIFEST_FILE).exists():
@@ -146,7 +220,8 @@ def main() -> None:
     lens = _declared_lens(manifest)
     cache = ShiftCache()
     args.out.mkdir(parents=True, exist_ok=True)
-    kind = "baseline" if args.no_cnn else ("cnn-augment" if args.augment else "cnn")
+    name = "cnn" if args.model == "paper" else args.model
+    kind = "baseline" if args.no_cnn else (f"{name}-augment" if args.augment else name)
     rows = []
     for k in _folds(args.folds, sorted(folds)):
         path = args.out / f"{kind}-fold-{k:02d}.json"
@@ -166,6 +241,7 @@ def main() -> None:
                     threads=args.threads,
                     augment=args.augment,
                     resume=True,
+                    model=args.model,
                 )
             )
             both = evaluate_with_baseline(
