@@ -218,3 +218,44 @@ def test_the_inner_validation_split_takes_the_last_of_each_environment(tmp_path:
     assert (fit, val) == (["lab-01", "lab-02", "garden-02", "kitchen-01"], ["lab-03"])
     with pytest.raises(TrainingError, match="at least 2 training acquisitions"):
         inner_validation_split(m, ["lab-01", "garden-01"])
+
+
+def test_every_frame_windows_never_cross_an_acquisition_and_follow_the_angle_track(
+    tmp_path: Path,
+) -> None:
+    from tests.factories import write_dataset
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import every_frame_windows, make_windows
+
+    write_dataset(tmp_path, {"lab": [50, 40], "garden": [30]})
+    frames = load_frames(tmp_path)
+    w = every_frame_windows(frames, 3, 1, fps=8.0)
+    # a window at every frame of each acquisition but its last two, none across one
+    assert len(w.y) == (50 - 2) + (40 - 2) + (30 - 2)
+    for j in range(3):
+        assert (frames.acquisition[w.start + j] == w.acquisition).all()
+        assert (frames.frame_index[w.start + j] == frames.frame_index[w.start] + j).all()
+    angle = frames.angle_deg.astype(np.float64)
+    np.testing.assert_allclose(w.y, (angle[w.start + 2] - angle[w.start]) * 8.0 / 2, rtol=1e-6)
+    # the segments' windows are among them, with the segment's speed as their label there
+    seg = make_windows(frames, 3, 1)
+    assert set(seg.start) < set(w.start)
+
+
+def test_every_frame_training_is_its_own_recipe_and_eval_reports_every_frame(
+    tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+
+    r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, every_frame=True))
+    info = json.loads((r.run_dir / "run.json").read_text())
+    assert info["recipe"]["every_frame"] is True
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import make_windows
+
+    trained_on = load_frames(tiny_with_folds, acquisitions=info["train_acquisitions"])
+    assert r.n_windows > len(make_windows(trained_on, 3, 1).y)  # the paper's recipe's windows
+    e = evaluate_model(tiny_with_folds, 1, r.run_dir / CHECKPOINT_FILE).to_dict()
+    every = e["every_frame"]
+    assert every["n_windows"] > e["n_windows"] and every["n_transitions"] > 0
+    assert every["rmse_transitions"] is not None and every["rmse_in_segments"] is not None

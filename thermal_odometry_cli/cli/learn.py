@@ -284,6 +284,12 @@ def _folds(data: Path, fold: str) -> list[int]:
     "and report the RMSE on them after every epoch: how to choose hyperparameters without "
     "the fold's test data (train into another --runs).",
 )
+@click.option(
+    "--every-frame",
+    is_flag=True,
+    help="Train on a window at every frame, accelerations and reversals included, "
+    "labelled from the servo's angle track (not the paper's recipe).",
+)
 @device_options
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
@@ -304,6 +310,7 @@ def train(
     model: str,
     augment: bool,
     inner_val: bool,
+    every_frame: bool,
     device: str,
     precision: str,
     resume: bool,
@@ -327,6 +334,8 @@ def train(
     RUNS/corr/nfN-nrR/fold-K (docs/training.md). --inner-val holds out a
     training acquisition of every environment and reports the RMSE on them
     after each epoch, to choose hyperparameters by (never the test fold).
+    --every-frame trains on a window at every frame, accelerations and
+    reversals included, labelled from the servo's angle track.
 
     \b
     Examples:
@@ -372,6 +381,7 @@ def train(
             resume=resume,
             model=model,
             inner_val=inner_val,
+            every_frame=every_frame,
         )
         r = run_train(config, show_progress=show, on_estimate=estimate)
         done.append(r.to_dict())

@@ -1,7 +1,10 @@
 """Training windows: Nf consecutive frames of one constant-speed segment, averaged Nr x Nr.
 
 A window never straddles a segment, an acquisition or a frame drop; its label
-is the segment's speed. Everything is vectorised: no per-window Python work.
+is the segment's speed. :func:`every_frame_windows` makes a window at every
+frame instead (accelerations and reversals included), never across an
+acquisition or a drop, labelled from the servo's angle track. Everything is
+vectorised: no per-window Python work.
 """
 
 from __future__ import annotations
@@ -29,14 +32,18 @@ def check_nf_nr(nf: int, nr: int) -> None:
         raise WindowError(f"--nr must be 1..4, got {nr}")
 
 
-def window_starts(frames: Frames, nf: int, rows: np.ndarray | None = None) -> np.ndarray:
+def window_starts(
+    frames: Frames, nf: int, rows: np.ndarray | None = None, *, segments: bool = True
+) -> np.ndarray:
     """Rows where a valid window of ``nf`` frames starts (within ``rows``, default all).
 
     Valid: all ``nf`` frames in one acquisition, one segment (not -1), with
-    consecutive frame indices.
+    consecutive frame indices. ``segments=False``: any frames, segments or not,
+    still in one acquisition with consecutive indices (:func:`every_frame_windows`).
     """
     n = len(frames)
-    seg, idx, acq = frames.segment_id, frames.frame_index, frames.acquisition
+    idx, acq = frames.frame_index, frames.acquisition
+    seg = frames.segment_id if segments else np.zeros(n, np.int64)
     ok = seg != NO_SEGMENT
     if rows is not None:
         keep = np.zeros(n, bool)
@@ -84,12 +91,43 @@ class Windows:
     acquisition: np.ndarray
 
 
-def make_windows(frames: Frames, nf: int, nr: int, rows: np.ndarray | None = None) -> Windows:
-    """All valid windows of ``frames`` (restricted to ``rows``)."""
+def track_speed(frames: Frames, starts: np.ndarray, nf: int, fps: float) -> np.ndarray:
+    """(N,) float32: each window's mean speed from the servo's angle track, ``(angle at its
+    last frame - angle at its first) / ((nf - 1) / fps)`` (deg/s), the speed that carries
+    the heading across it (what odometry integrates).
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> f = SimpleNamespace(angle_deg=np.array([0.0, 1.0, 3.0, 6.0]))
+        >>> track_speed(f, np.array([0, 1]), 3, 8.0).tolist()
+        [12.0, 20.0]
+    """
+    a = frames.angle_deg.astype(np.float64)
+    return np.asarray((a[starts + nf - 1] - a[starts]) * fps / max(nf - 1, 1), np.float32)
+
+
+def every_frame_windows(frames: Frames, nf: int, nr: int, fps: float) -> Windows:
+    """A window at every frame (segments or not: accelerations and reversals too), never
+    across an acquisition or a drop, labelled by :func:`track_speed`."""
+    w = make_windows(frames, nf, nr, segments=False)
+    return Windows(w.x, track_speed(frames, w.start, nf, fps), w.start, w.acquisition)
+
+
+def make_windows(
+    frames: Frames,
+    nf: int,
+    nr: int,
+    rows: np.ndarray | None = None,
+    *,
+    segments: bool = True,
+) -> Windows:
+    """All valid windows of ``frames`` (restricted to ``rows``); ``segments=False``: a
+    window at every frame (:func:`window_starts`), still labelled by the frame's segment
+    speed (:func:`every_frame_windows` labels them from the angle track)."""
     check_nf_nr(nf, nr)
     if frames.pixels is None:
         raise WindowError("windows need pixels: load the frames with pixels='celsius'")
-    starts = window_starts(frames, nf, rows)
+    starts = window_starts(frames, nf, rows, segments=segments)
     small = downsample(frames.pixels, nr)
     x = (
         np.stack([small[starts + j] for j in range(nf)], axis=1)

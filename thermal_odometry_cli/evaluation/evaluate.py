@@ -12,7 +12,7 @@ from thermal_odometry_cli.dataset.reader import Frames, load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
-from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows
+from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows, track_speed
 from thermal_odometry_cli.evaluation.bound import window_bounds
 from thermal_odometry_cli.evaluation.calibration import ShiftCache
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
@@ -60,12 +60,34 @@ def predict(model: Any, scale: float, x: np.ndarray, batch: int = 1024) -> np.nd
 
 def _all_windows(frames: Frames, nf: int, nr: int) -> Windows:
     """Windows at every frame (segments or not), for odometry."""
-    seg = frames.segment_id
-    frames.segment_id = np.zeros_like(seg)  # one segment: every frame, drops still split
-    try:
-        return make_windows(frames, nf, nr)
-    finally:
-        frames.segment_id = seg
+    return make_windows(frames, nf, nr, segments=False)
+
+
+def _every_frame(
+    frames: Frames,
+    nf: int,
+    allw: Windows,
+    speeds: np.ndarray,
+    segment_starts: np.ndarray,
+    fps: float,
+) -> dict[str, Any]:
+    """The errors at every frame's window against the angle track's speed
+    (:func:`~thermal_odometry_cli.dataset.windows.track_speed`): over all of them, over
+    those inside a constant-speed segment, and over the rest (accelerations, reversals)."""
+    err = speeds - track_speed(frames, allw.start, nf, fps)
+    inside = np.isin(allw.start, segment_starts)
+
+    def rmse(sel: np.ndarray) -> float | None:
+        return float(np.sqrt(np.mean(err[sel] ** 2))) if sel.any() else None
+
+    return {
+        "n_windows": len(err),
+        "rmse": rmse(np.ones(len(err), bool)),
+        "mae": float(np.mean(np.abs(err))) if len(err) else None,
+        "rmse_in_segments": rmse(inside),
+        "n_transitions": int((~inside).sum()),
+        "rmse_transitions": rmse(~inside),
+    }
 
 
 def _heading(
@@ -171,6 +193,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     return ModelResult(
         **fields,
         heading_rmse_deg=_heading(frames, nf, allw.start, speeds, s.fps),
+        every_frame=_every_frame(frames, nf, allw, speeds, w.start, s.fps),
         trained_on_this_data=same_data,
         architecture=architecture_of(model),
         macs=count_macs(model),
@@ -234,6 +257,7 @@ def evaluate_baseline(
     bound = window_bounds(data, frames, w.start, n)
     fields = _metrics(data, manifest, f, nf, nr, 0, "phase-correlation", w.y, pred, bound)
     heading = _heading(frames, n, allw.start, every, s.fps)
+    fields["every_frame"] = _every_frame(frames, n, allw, every, w.start, s.fps)
     if remap is None:
         return BaselineResult(**fields, heading_rmse_deg=heading)
     c = fit_calibration(data, manifest, f, n, lens, cache=cache, show_progress=show_progress)
@@ -243,7 +267,11 @@ def evaluate_baseline(
         )
     every = c.apply(every)
     cal = _metrics(data, manifest, f, nf, nr, 0, CALIBRATED_MODEL, w.y, every[at], bound)
-    calibrated = EvalResult(**cal, heading_rmse_deg=_heading(frames, n, allw.start, every, s.fps))
+    calibrated = EvalResult(
+        **cal,
+        heading_rmse_deg=_heading(frames, n, allw.start, every, s.fps),
+        every_frame=_every_frame(frames, n, allw, every, w.start, s.fps),
+    )
     return BaselineResult(**fields, heading_rmse_deg=heading, calibration=c, calibrated=calibrated)
 
 

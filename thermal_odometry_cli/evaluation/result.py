@@ -50,6 +50,11 @@ class EvalResult:
             Cramér-Rao bound (deg/s; :mod:`~thermal_odometry_cli.evaluation.bound`);
             None on recorded data, whose scene is unknown.
         efficiency: ``rmse / bound_rms`` (1 is the bound; None without a bound).
+        every_frame: The errors of the window at every frame of the held-out
+            acquisition (the odometry's) against the angle track's speed: ``n_windows``,
+            ``rmse``, ``mae``, ``rmse_in_segments``, ``n_transitions`` and
+            ``rmse_transitions`` (the windows outside a constant-speed segment:
+            accelerations and reversals); None where not computed.
     """
 
     fold: int
@@ -71,6 +76,7 @@ class EvalResult:
     pred: np.ndarray = field(repr=False, compare=False)
     bound_rms: float | None = field(default=None, kw_only=True)
     efficiency: float | None = field(default=None, kw_only=True)
+    every_frame: dict[str, Any] | None = field(default=None, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
         """The result as ``todo baseline --json`` prints it (no arrays); ``bound_rms`` and
@@ -97,6 +103,7 @@ class EvalResult:
             "per_speed": [dict(p) for p in self.per_speed],
             "heading_rmse_deg": dict(self.heading_rmse_deg),
             **bound,
+            **({"every_frame": dict(self.every_frame)} if self.every_frame is not None else {}),
         }
 
 
@@ -156,7 +163,7 @@ class BaselineResult(EvalResult):
 def _metrics_only(r: EvalResult) -> dict[str, Any]:
     """What differs between a raw and a calibrated baseline on the same fold and windows."""
     d = r.to_dict()
-    return {k: d[k] for k in (*CALIBRATED_KEYS, "efficiency") if k in d}
+    return {k: d[k] for k in (*CALIBRATED_KEYS, "efficiency", "every_frame") if k in d}
 
 
 class WithBaseline(NamedTuple):
@@ -169,7 +176,7 @@ class WithBaseline(NamedTuple):
         """``todo eval --json``: the model's result, the baseline's main numbers beside it,
         raw and (``baseline.calibrated``, with ``baseline.calibration``) calibrated."""
         base = self.baseline.to_dict()
-        keys = (*BASELINE_KEYS, "efficiency")
+        keys = (*BASELINE_KEYS, "efficiency", "every_frame")
         shown = {k: base[k] for k in keys if k in base}
         cal = base.get("calibrated")
         shown["calibrated"] = None if cal is None else {k: cal[k] for k in keys if k in cal}

@@ -48,6 +48,7 @@ _LATER_KEYS: dict[str, Any] = {
     "augment": False,
     "model": "paper",
     "inner_val": False,
+    "every_frame": False,
 }
 
 
@@ -76,6 +77,10 @@ class TrainConfig:
             on the others, and record the RMSE on the held-out ones after every epoch:
             the number to choose hyperparameters by, which never sees the fold's
             test acquisitions (part of the recipe).
+        every_frame: Train on a window at every frame, accelerations and reversals
+            included, labelled from the servo's angle track
+            (:func:`~thermal_odometry_cli.dataset.windows.every_frame_windows`)
+            instead of the segments' windows and speeds (part of the recipe).
     """
 
     data: Path = Path("data")
@@ -94,6 +99,7 @@ class TrainConfig:
     resume: bool = False
     model: str = "paper"
     inner_val: bool = False
+    every_frame: bool = False
 
     def __post_init__(self) -> None:
         from thermal_odometry_cli.dataset.windows import check_nf_nr
@@ -245,11 +251,9 @@ def inner_validation_split(manifest: Manifest, train_ids: list[str]) -> tuple[li
 
 def prepare(config: TrainConfig, train_ids: list[str]) -> tuple[Any, Any, Any]:
     """The training windows (normalised), their labels and the normalisation."""
-    from thermal_odometry_cli.dataset.reader import load_frames
-    from thermal_odometry_cli.dataset.windows import Normalisation, make_windows
+    from thermal_odometry_cli.dataset.windows import Normalisation
 
-    frames = load_frames(config.data, acquisitions=train_ids, pixels="celsius")
-    w = make_windows(frames, config.nf, config.nr)
+    w = _windows(config, train_ids)
     if len(w.y) == 0:
         raise TrainingError(f"fold {config.fold} has no training windows at Nf={config.nf}")
     norm = Normalisation.fit(w.x)
@@ -423,12 +427,22 @@ def train(
         )
 
 
+def _windows(config: TrainConfig, ids: list[str]) -> Any:
+    """The windows of acquisitions ``ids``: the segments' (the paper's), or with
+    ``every_frame`` one at every frame, labelled from the angle track."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import every_frame_windows, make_windows
+
+    frames = load_frames(config.data, acquisitions=ids, pixels="celsius")
+    if config.every_frame:
+        fps = Manifest.read(config.data).sensor.fps
+        return every_frame_windows(frames, config.nf, config.nr, fps)
+    return make_windows(frames, config.nf, config.nr)
+
+
 def _validation_windows(config: TrainConfig, val_ids: list[str], norm: Any) -> tuple[Any, Any]:
     """The inner validation windows (normalised as the training windows) and labels."""
-    from thermal_odometry_cli.dataset.reader import load_frames
-    from thermal_odometry_cli.dataset.windows import make_windows
-
-    w = make_windows(load_frames(config.data, acquisitions=val_ids), config.nf, config.nr)
+    w = _windows(config, val_ids)
     return norm.apply(w.x), w.y
 
 
