@@ -5,7 +5,7 @@ those frames (same world, pose, lens, servo and clock draw; no temporal noise,
 no rounding) with the camera turning at ``v`` through the window's middle: the
 heading is the servo's own, plus ``(v - v0)(t - t_c)`` with ``v0`` the window's
 label and ``t_c`` its middle. Its derivative is taken by central differences
-(``v0 +- delta``), and the Fisher information is
+(per frame: :func:`window_fisher`), and the Fisher information is
 
     J = sum over the window's pixels of (d mu / d v)^2 / sigma^2,
 
@@ -29,7 +29,11 @@ import numpy as np
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.mlx90640 import PIXEL_MAX_C, PIXEL_MIN_C
 
-DELTA_DPS = 1.0  # the central difference's half step; mu is smooth in v at this scale
+# The central difference's half step. The world is tabulated every 0.25 deg and rendered
+# through linear interpolation, so mu's slope jumps at the cells' edges: a step well inside
+# a cell gives the slope itself (the bound moves 0.3% from 0.1 to 0.02 deg/s, 1% at 0.5
+# on garden-01 of the realistic paper preset; 3% at 1 deg/s).
+DELTA_DPS = 0.1
 
 
 def window_fisher(
@@ -39,8 +43,15 @@ def window_fisher(
     t_mid: np.ndarray,
     noise_var: np.ndarray,
     delta: float = DELTA_DPS,
+    period: float | None = None,
 ) -> np.ndarray:
     """(W,) the Fisher information (1 / (deg/s)^2) on the speed of each of W windows.
+
+    Windows share frames, so the derivative is taken per frame, not per window: the
+    speed's change ``dv (t - t_c)`` is ``dv (t - t_f) + dv (t_f - t_c)``, a change of
+    rate about the frame's own middle ``t_f`` plus a turn of its heading by
+    ``dv (t_f - t_c)``, so ``d mu / d v = d mu / d rate + (t_f - t_c) d mu / d heading``,
+    each by central differences, four renderings per frame whatever Nf.
 
     Args:
         mean_frames: A camera's :meth:`~thermal_odometry_cli.sim.sensor.Camera.mean_frames`.
@@ -48,22 +59,30 @@ def window_fisher(
         t_start: (W, nf) each window's frames' start times (s, the camera's clock).
         t_mid: (W,) the time the speed is changed about (the window's middle).
         noise_var: (24, 32) each pixel's noise variance (degC^2).
-        delta: Half the central difference's step (deg/s).
+        delta: Half the central difference's step (deg/s; deg/s times the frame
+            period for the heading).
+        period: The frame period (s; default: the spacing of ``t_start``'s columns).
     """
     w, nf = t_start.shape
-    starts = t_start.ravel()
-    mid = np.repeat(t_mid, nf)
+    frames_t, where = np.unique(t_start, return_inverse=True)
+    if period is None:
+        period = float(t_start[0, 1] - t_start[0, 0]) if nf > 1 else 0.125
+    t_f = frames_t + period / 2
+    shift = delta * period
 
-    def at(dv: float) -> np.ndarray:
+    def render(rate: float, offset: float) -> np.ndarray:
         def turned(t: np.ndarray) -> np.ndarray:
-            # frames' times come as [starts, starts + ts, starts + 2 ts]: each its window's
-            return np.asarray(heading(t) + dv * (t - np.tile(mid, len(t) // len(mid))))
+            # frames' times come as [starts, starts + ts, starts + 2 ts]: each its frame's
+            mid = np.tile(t_f, len(t) // len(t_f))
+            return np.asarray(heading(t) + rate * (t - mid) + offset)
 
-        frames = mean_frames(starts, turned)
-        clipped = np.clip(frames, PIXEL_MIN_C, PIXEL_MAX_C)
-        return np.asarray(clipped.reshape(w, nf, *frames.shape[1:]))
+        return np.asarray(np.clip(mean_frames(frames_t, turned), PIXEL_MIN_C, PIXEL_MAX_C))
 
-    d = (at(delta) - at(-delta)) / (2 * delta)
+    d_rate = (render(delta, 0.0) - render(-delta, 0.0)) / (2 * delta)
+    d_turn = (render(0.0, shift) - render(0.0, -shift)) / (2 * shift)
+    idx = where.reshape(w, nf)
+    lever = (t_f[idx] - t_mid[:, None])[..., None, None]  # (W, nf, 1, 1) s
+    d = d_rate[idx] + lever * d_turn[idx]
     return np.asarray((d**2 / noise_var).sum(axis=(1, 2, 3)))
 
 
@@ -104,6 +123,7 @@ def acquisition_bounds(
             t_start[sl],
             t_mid[sl],
             sim.camera.pixel_noise_var(),
+            period=period,
         )
     with np.errstate(divide="ignore"):
         return np.asarray(1.0 / np.sqrt(fisher))
