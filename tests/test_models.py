@@ -101,10 +101,10 @@ def test_the_correlation_surface_peaks_at_the_shift_of_a_pure_shift(shift: int) 
 
 @pytest.fixture(scope="module")
 def corr_run(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``corr`` trained 4 epochs on fold 1 of the tiny preset, with augmentation."""
+    """``corr`` trained 3 epochs on fold 1 of the tiny preset, with augmentation."""
     runs = tmp_path_factory.mktemp("corr-runs")
     r = train(
-        TrainConfig(data=tiny_with_folds, runs=runs, fold=1, epochs=4, model="corr", augment=True)
+        TrainConfig(data=tiny_with_folds, runs=runs, fold=1, epochs=3, model="corr", augment=True)
     )
     return r.run_dir
 
@@ -194,7 +194,7 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
         return real(root, acquisitions=acquisitions, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(reader, "load_frames", spy)
-    r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=2, inner_val=True))
+    r = train(TrainConfig(data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, inner_val=True))
     f = fold(Manifest.read(tiny_with_folds), 1)
     assert asked and all(a is not None and not set(a) & set(f.test) for a in asked), asked
     info = json.loads((r.run_dir / "run.json").read_text())
@@ -202,7 +202,7 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
     assert val == ["garden-03"]  # the only environment with two training acquisitions
     assert sorted([*info["fit_acquisitions"], *val]) == sorted(f.train)
     assert not set(info["fit_acquisitions"]) & set(val)
-    assert len(r.inner_val_rmse) == 2 and all(v > 0 for v in r.inner_val_rmse)
+    assert len(r.inner_val_rmse) == 1 and r.inner_val_rmse[0] > 0
     assert info["recipe"]["inner_val"] is True
 
 

@@ -1,0 +1,59 @@
+"""Benchmark of the models ``todo train --model`` builds: parameters, multiply-accumulates per
+estimate, and CPU latency of one estimate (batch 1), against the 125 ms frame period.
+
+Run on demand (not part of the test suite):
+
+    python -m tests.benchmarks.bench_models [--repeats 2000] [--nf 3] [--nr 1]
+
+For each model and each torch thread count (1, 2): ``--repeats`` single-window
+forward passes under ``torch.inference_mode()`` after a warm-up, models
+alternating so that both see the same machine; the median and the 90th
+percentile. Results go in docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from thermal_odometry_cli.model.cnn import count_parameters, input_shape
+from thermal_odometry_cli.model.names import MODELS
+from thermal_odometry_cli.model.zoo import build_model, count_macs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=2000)
+    ap.add_argument("--nf", type=int, default=3)
+    ap.add_argument("--nr", type=int, default=1)
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    models = {name: build_model(name, args.nf, args.nr).eval() for name in MODELS}
+    x = torch.randn(1, args.nf, *input_shape(args.nr))
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        times: dict[str, list[float]] = {name: [] for name in models}
+        with torch.inference_mode():
+            for m in models.values():
+                for _ in range(50):
+                    m(x)
+            for _ in range(args.repeats):
+                for name, m in models.items():
+                    t = time.perf_counter()
+                    m(x)
+                    times[name].append(time.perf_counter() - t)
+        for name, m in models.items():
+            ts = sorted(times[name])
+            p90 = ts[int(0.9 * len(ts))]
+            print(
+                f"{name:6s} Nf={args.nf} Nr={args.nr} threads {threads}: "
+                f"{count_parameters(m):,} params, {count_macs(m):,} MACs, batch-1 latency "
+                f"median {statistics.median(ts) * 1e3:.3f} ms, p90 {p90 * 1e3:.3f} ms"
+            )
+
+
+if __name__ == "__main__":
+    main()
