@@ -72,6 +72,8 @@ def _summary(r: dict[str, Any]) -> dict[str, Any]:
         "efficiency",
         "params",
         "macs",
+        "every_frame",
+        "architecture",
     )
     return {k: r[k] for k in keep if k in r}
 
