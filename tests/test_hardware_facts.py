@@ -189,6 +189,12 @@ def test_the_hardware_modules_import_only_the_errors(module: str) -> None:
     assert _package_imports(PACKAGE / module) <= {"thermal_odometry_cli.errors"}
 
 
+# The one module of those layers that runs the simulator: the Cramér-Rao bound renders a
+# simulated dataset's windows again (it takes no fact from sim: its sensor range comes
+# from mlx90640.py, and the noise it divides by is the simulated camera's own model).
+RENDERS_THE_SIMULATOR = {"evaluation/bound.py"}
+
+
 def test_no_layer_below_the_pipelines_takes_a_fact_from_the_simulator() -> None:
     offenders = [
         str(path.relative_to(PACKAGE))
@@ -199,7 +205,12 @@ def test_no_layer_below_the_pipelines_takes_a_fact_from_the_simulator() -> None:
             for m in _package_imports(path)
         )
     ]
-    assert not offenders
+    assert set(offenders) <= RENDERS_THE_SIMULATOR, offenders
+    # and that one imports the simulator's renderer only, not a constant of it
+    imports = _package_imports(PACKAGE / "evaluation" / "bound.py")
+    assert {m for m in imports if m.startswith("thermal_odometry_cli.sim")} == {
+        "thermal_odometry_cli.sim.presets"
+    }
 
 
 # --- one exception base ----------------------------------------------------------

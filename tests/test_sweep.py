@@ -96,6 +96,7 @@ def _table(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow  # Ray's start and its workers: one to three minutes of the 10-minute budget
 def test_the_ray_backend_gives_the_local_results_table(
     tiny: Path,
     tmp_path: Path,
