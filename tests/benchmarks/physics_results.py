@@ -137,6 +137,16 @@ def report(folders: list[Path]) -> None:
     efficiency(by_physics)
 
 
+def _by_fold(rows: dict[str, dict[int, dict[str, Any]]], key: str) -> dict[int, dict[str, Any]]:
+    """One row per fold that carries ``key`` with the bound (any kind's)."""
+    out: dict[int, dict[str, Any]] = {}
+    for kind_rows in rows.values():
+        for k, r in kind_rows.items():
+            if r.get(key) and "bound_rms" in r[key]:
+                out.setdefault(k, r)
+    return out
+
+
 def efficiency(by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]]) -> None:
     """The median bound and each estimator's median efficiency (RMSE / bound) by |speed| over
     the garden folds and over the indoor ones, where the rows carry the bound; and a plot,
@@ -147,9 +157,11 @@ def efficiency(by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]]) -> N
         rows_out = []
         for physics, rows in by_physics.items():
             for name, kind, key in ESTIMATORS:
+                # the baseline is evaluated beside every model: any row of the fold has it
+                pool = rows.get(kind, {}) if key == "cnn" else _by_fold(rows, key)
                 sel = [
                     r
-                    for r in rows.get(kind, {}).values()
+                    for r in pool.values()
                     if r.get(key)
                     and "bound_rms" in r[key]
                     and (test(r["held_out"]) if test else not r["held_out"].startswith("garden"))
