@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +178,62 @@ def test_todo_train_and_eval_take_a_model(corr_run: Path, tiny_with_folds: Path)
         ["eval", "--fold", "1", "--model", "corr", "--run", str(corr_run), "--data", "x"],
     )
     assert both.exit_code == 2 and "knows its own model" in both.output
+
+
+def test_model_options_parse_check_and_build() -> None:
+    from thermal_odometry_cli.model.names import parse_model_options
+
+    assert parse_model_options("corr", ["max_shift=24", "hidden=64"]) == {
+        "max_shift": 24,
+        "hidden": 64,
+    }
+    assert parse_model_options("corr", ["max-shift=16"]) == {}  # the default: one spelling
+    for bad, why in [
+        (["max_shift"], "NAME=INTEGER"),
+        (["max_shift=2.5"], "NAME=INTEGER"),
+        (["max_shift=40"], "must be in 2..31, got 40"),
+        (["width=3"], "has no option 'width' (it takes: max_shift, hidden"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(why)):
+            parse_model_options("corr", bad)
+    with pytest.raises(ValueError, match="it takes: none"):
+        parse_model_options("paper", ["hidden=8"])
+    wide = build_model("corr", 3, 1, options={"max_shift": 24, "hidden": 8, "row_bands": 2})
+    assert isinstance(wide, MotionCorrNet)
+    assert (wide.max_shift, wide.row_bands, wide.head[0].out_features) == (24, 2, 8)
+    half = build_model("corr", 3, 2, options={"max_shift": 24})
+    assert isinstance(half, MotionCorrNet) and half.max_shift == 12  # full-resolution px / Nr
+    # the wider surface costs more, and the count follows it
+    assert count_macs(wide) != count_macs(build_model("corr", 3, 1))
+
+
+def test_a_model_option_is_part_of_the_recipe_and_of_the_checkpoint(
+    tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    args = ["train", "--model", "corr", "--epochs", "1", "--fold", "1", "--quiet"]
+    args += ["--data", str(tiny_with_folds), "--runs", str(tmp_path), "--json"]
+    out = CliRunner().invoke(main, [*args, "--model-option", "max_shift=20"])
+    assert out.exit_code == 0, out.output
+    run = tmp_path / "corr" / "nf3-nr1" / "fold-1"
+    ckpt = load_checkpoint(run / CHECKPOINT_FILE)
+    assert ckpt["arch"]["options"] == {"max_shift": 20}
+    assert json.loads((run / "run.json").read_text())["recipe"]["model_options"] == {
+        "max_shift": 20
+    }
+    model, _ = load_model(run / CHECKPOINT_FILE)
+    assert isinstance(model, MotionCorrNet) and model.max_shift == 20
+    # another setting is another recipe: refused into the same run directory
+    again = CliRunner().invoke(main, [*args, "--resume", "--model-option", "max_shift=22"])
+    assert again.exit_code != 0 and "recipe" in again.output, again.output
+    bad = CliRunner().invoke(main, [*args, "--model-option", "depth=3"])
+    assert bad.exit_code == 2 and "has no option 'depth'" in bad.output
+    # a checkpoint whose options this todo does not know is refused clearly
+    ckpt["arch"]["options"] = {"depth": 3}
+    torch.save(ckpt, tmp_path / "odd.pt")
+    from thermal_odometry_cli.model.checkpoint import TrainingError
+
+    with pytest.raises(TrainingError, match=r"cannot build .*no option 'depth'"):
+        load_model(tmp_path / "odd.pt")
 
 
 def test_inner_validation_never_reads_a_frame_the_fold_holds_out(

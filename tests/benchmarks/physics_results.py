@@ -37,6 +37,7 @@ from thermal_odometry_cli.evaluation.calibration import ShiftCache
 from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_with_baseline
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
 from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE
+from thermal_odometry_cli.model.names import parse_model_options
 from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
 from thermal_odometry_cli.training.fit import TrainConfig, train
 
@@ -223,6 +224,9 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--augment", action="store_true")
     ap.add_argument("--model", default="paper", help="todo train --model (paper: the CNN)")
+    ap.add_argument("--model-option", action="append", default=[], help="todo train's")
+    ap.add_argument("--every-frame", action="store_true", help="todo train --every-frame")
+    ap.add_argument("--inner-val", action="store_true", help="todo train --inner-val")
     ap.add_argument("--no-cnn", action="store_true", help="the baseline only")
     args = ap.parse_args()
     if not (args.data / MANIFEST_FILE).exists():
@@ -234,7 +238,11 @@ def main() -> None:
     lens = _declared_lens(manifest)
     cache = ShiftCache()
     args.out.mkdir(parents=True, exist_ok=True)
+    options = parse_model_options(args.model, args.model_option)
     name = "cnn" if args.model == "paper" else args.model
+    name += "".join(f"-{k}{v}" for k, v in sorted(options.items()))
+    name += "-every-frame" if args.every_frame else ""
+    name += "-inner-val" if args.inner_val else ""
     kind = "baseline" if args.no_cnn else (f"{name}-augment" if args.augment else name)
     rows = []
     for k in _folds(args.folds, sorted(folds)):
@@ -256,6 +264,9 @@ def main() -> None:
                     augment=args.augment,
                     resume=True,
                     model=args.model,
+                    model_options=options,
+                    every_frame=args.every_frame,
+                    inner_val=args.inner_val,
                 )
             )
             both = evaluate_with_baseline(
@@ -272,6 +283,7 @@ def main() -> None:
             "baseline": _summary(base.to_dict()),
             "calibrated": _summary(base.calibrated.to_dict()),
             "calibration": base.calibration.to_dict(),
+            **({"inner_val_rmse": r.inner_val_rmse} if not args.no_cnn and args.inner_val else {}),
         }
         path.write_text(json.dumps(row, indent=1) + "\n")
         rows.append(row)

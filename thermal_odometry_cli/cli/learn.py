@@ -123,6 +123,20 @@ def model_option(f: Any) -> Any:
     )(f)
 
 
+def model_options_option(f: Any) -> Any:
+    """``--model-option NAME=VALUE`` (train): the model's architecture settings."""
+    from thermal_odometry_cli.model.names import options_help
+
+    return click.option(
+        "--model-option",
+        "model_options",
+        multiple=True,
+        metavar="NAME=VALUE",
+        help="An architecture setting of --model, repeatable; part of the recipe and kept "
+        "in the checkpoint, so eval needs none. " + options_help() + ".",
+    )(f)
+
+
 def device_options(f: Any) -> Any:
     """``--device`` and ``--precision`` (train, sweep)."""
     f = click.option(
@@ -276,6 +290,7 @@ def _folds(data: Path, fold: str) -> list[int]:
     help="Torch threads (default: all cores).",
 )
 @model_option
+@model_options_option
 @augment_option
 @click.option(
     "--inner-val",
@@ -308,6 +323,7 @@ def train(
     seed: int,
     threads: int | None,
     model: str,
+    model_options: tuple[str, ...],
     augment: bool,
     inner_val: bool,
     every_frame: bool,
@@ -343,15 +359,21 @@ def train(
       todo train --nf 3 --nr 1 --fold 1 --json
       todo train --model corr --augment --fold 13
       todo train --model corr --inner-val --fold 1 --runs runs-select
+      todo train --model corr --model-option max_shift=24 --fold 13 --runs runs-wide
       todo train --nf 3 --nr 1 --augment --runs runs-augmented
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
       todo train --fold 1 --device cuda
     """
+    from thermal_odometry_cli.model.names import parse_model_options
     from thermal_odometry_cli.progress import note
     from thermal_odometry_cli.training.fit import Estimate, TrainConfig
     from thermal_odometry_cli.training.fit import train as run_train
 
+    try:
+        options = parse_model_options(model, model_options)
+    except ValueError as e:
+        raise click.BadParameter(str(e), param_hint="'--model-option'") from None
     _warn_threads(threads)
     show = not is_quiet(ctx, quiet)
 
@@ -380,6 +402,7 @@ def train(
             augment=augment,
             resume=resume,
             model=model,
+            model_options=options,
             inner_val=inner_val,
             every_frame=every_frame,
         )

@@ -186,7 +186,7 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
         TrainingError: the checkpoint cannot be loaded (:func:`load_checkpoint`).
     """
     from thermal_odometry_cli.dataset.windows import NF_RANGE, NR_RANGE
-    from thermal_odometry_cli.model.names import model_problem
+    from thermal_odometry_cli.model.names import model_problem, options_problem
     from thermal_odometry_cli.model.zoo import build_model
 
     ckpt = load_checkpoint(checkpoint)
@@ -194,8 +194,15 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
     arch = ckpt.get("arch") or {"name": "paper"}
     name = arch.get("name") if isinstance(arch, dict) else None
     pattern = arch.get("reading_pattern", "chess") if isinstance(arch, dict) else None
-    problem = model_problem(name) or (
-        None if pattern in ("chess", "interleaved") else f"reading pattern {pattern!r}"
+    options = arch.get("options", {}) if isinstance(arch, dict) else None
+    problem = (
+        model_problem(name)
+        or (None if pattern in ("chess", "interleaved") else f"reading pattern {pattern!r}")
+        or (
+            options_problem(str(name), options)
+            if isinstance(options, dict)
+            else f"options {options!r}"
+        )
     )
     if problem:
         raise TrainingError(
@@ -220,7 +227,7 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
             f"{checkpoint} is a todo checkpoint with impossible settings ({', '.join(bad)}); "
             "copy or train it again"
         )
-    model = build_model(str(name), nf, nr, str(pattern))
+    model = build_model(str(name), nf, nr, str(pattern), options)
     try:
         model.load_state_dict(ckpt["model"])
     except (RuntimeError, KeyError, TypeError, ValueError, AttributeError) as e:

@@ -46,9 +46,11 @@ from torch.nn import functional
 
 from thermal_odometry_cli.mlx90640 import mirror_dims, subpage_mask
 from thermal_odometry_cli.model.cnn import input_shape
+from thermal_odometry_cli.model.names import MODEL_OPTIONS
 
-DEFAULT_SHIFT_PX = 16  # 200 deg/s at 8 fps is 14.5 px on the 55 deg lens; a margin for the
-# servo's scale error (5%) and the clock's (3%)
+# 16: 200 deg/s at 8 fps is 14.5 px on the 55 deg lens; a margin for the servo's scale
+# error (5%) and the clock's (3%)
+DEFAULT_SHIFT_PX = MODEL_OPTIONS["corr"]["max_shift"].default
 WHITEN_EPS = 1e-2  # of the mean magnitude: a frequency the scene lacks is not amplified to 1
 
 

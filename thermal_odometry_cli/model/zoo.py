@@ -8,28 +8,52 @@ built with (``arch``); one without them is the paper's CNN.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Any
 
 from torch import nn
 
 from thermal_odometry_cli.model.cnn import ThermalOdometryCNN, input_shape
 from thermal_odometry_cli.model.corr import MotionCorrNet
-from thermal_odometry_cli.model.names import DEFAULT_MODEL, MODELS, model_problem
+from thermal_odometry_cli.model.names import (
+    DEFAULT_MODEL,
+    MODEL_OPTIONS,
+    MODELS,
+    model_problem,
+    options_problem,
+)
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "arch", "build_model", "count_macs", "model_problem"]
 
 
-def build_model(name: str, nf: int, nr: int, reading_pattern: str = "chess") -> nn.Module:
-    """A freshly initialised model (torch's current seed decides its weights).
+def build_model(
+    name: str,
+    nf: int,
+    nr: int,
+    reading_pattern: str = "chess",
+    options: Mapping[str, int] | None = None,
+) -> nn.Module:
+    """A freshly initialised model (torch's current seed decides its weights), with
+    ``options`` (:data:`~.names.MODEL_OPTIONS`) set and the others at their defaults.
 
     Raises:
-        ValueError: ``name`` is not in :data:`MODELS`.
+        ValueError: ``name`` is not in :data:`MODELS`, or ``options`` are not its own.
     """
-    problem = model_problem(name)
+    options = dict(options or {})
+    problem = model_problem(name) or options_problem(name, options)
     if problem:
         raise ValueError(problem)
     if name == "corr":
-        return MotionCorrNet(nf, nr, reading_pattern)
+        o = {k: options.get(k, opt.default) for k, opt in MODEL_OPTIONS["corr"].items()}
+        return MotionCorrNet(
+            nf,
+            nr,
+            reading_pattern,
+            max_shift=math.ceil(o["max_shift"] / nr),
+            bands=(o["row_bands"], o["col_bands"]),
+            hidden=o["hidden"],
+        )
     return ThermalOdometryCNN(nf, nr)
 
 
@@ -38,10 +62,16 @@ def architecture_of(model: nn.Module) -> str:
     return "corr" if isinstance(model, MotionCorrNet) else "paper"
 
 
-def arch(name: str, reading_pattern: str) -> dict[str, Any]:
+def arch(
+    name: str, reading_pattern: str, options: Mapping[str, int] | None = None
+) -> dict[str, Any]:
     """What a checkpoint records to build the model again (``reading_pattern`` only
-    where the model depends on it)."""
-    return {"name": name, **({"reading_pattern": reading_pattern} if name != "paper" else {})}
+    where the model depends on it, ``options`` only where some are set)."""
+    return {
+        "name": name,
+        **({"reading_pattern": reading_pattern} if name != "paper" else {}),
+        **({"options": dict(options)} if options else {}),
+    }
 
 
 def count_macs(model: nn.Module) -> int:

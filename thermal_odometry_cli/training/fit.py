@@ -49,6 +49,7 @@ _LATER_KEYS: dict[str, Any] = {
     "model": "paper",
     "inner_val": False,
     "every_frame": False,
+    "model_options": {},
 }
 
 
@@ -72,6 +73,9 @@ class TrainConfig:
         resume: Continue an interrupted run instead of refusing it.
         model: Which model (:data:`~thermal_odometry_cli.model.zoo.MODELS`; the paper's
             CNN, ``paper``, by default; part of the recipe and of the run directory).
+        model_options: The model's architecture settings other than its defaults
+            (:data:`~thermal_odometry_cli.model.names.MODEL_OPTIONS`, e.g.
+            ``{"max_shift": 24}``; part of the recipe, recorded in the checkpoint).
         inner_val: Hold out, from the fold's training acquisitions, the last one of
             every environment that has several (:func:`inner_validation_split`), train
             on the others, and record the RMSE on the held-out ones after every epoch:
@@ -100,13 +104,15 @@ class TrainConfig:
     model: str = "paper"
     inner_val: bool = False
     every_frame: bool = False
+    model_options: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from thermal_odometry_cli.dataset.windows import check_nf_nr
-        from thermal_odometry_cli.model.names import model_problem
+        from thermal_odometry_cli.model.names import model_problem, options_problem
 
-        if model_problem(self.model):
-            raise TrainingError(str(model_problem(self.model)))
+        problem = model_problem(self.model) or options_problem(self.model, self.model_options)
+        if problem:
+            raise TrainingError(problem)
 
         check_nf_nr(self.nf, self.nr)
         if self.nf < 2:
@@ -349,7 +355,9 @@ def train(
             torch.backends.cudnn.benchmark = False
         torch.manual_seed(config.seed)
         pattern = manifest.sensor.reading_pattern
-        model = build_model(config.model, config.nf, config.nr, pattern).to(device)
+        model = build_model(config.model, config.nf, config.nr, pattern, config.model_options).to(
+            device
+        )
         opt = make_optimizer(model, config.lr)
         gen = torch.Generator().manual_seed(config.seed)
         start_epoch = 0
@@ -383,7 +391,11 @@ def train(
             "normalisation": {"per_window_mean_removed": True, "scale": norm.scale},
             "n_windows": n,
             "params": count_parameters(model),
-            **({"arch": arch(config.model, pattern)} if config.model != "paper" else {}),
+            **(
+                {"arch": arch(config.model, pattern, config.model_options)}
+                if config.model != "paper"
+                else {}
+            ),
             "threads": threads,
             "device": device.type,
         }
