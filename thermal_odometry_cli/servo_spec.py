@@ -19,6 +19,10 @@ STATUS_HZ = 50
 """Status lines per second: one per servo position update (every 20 ms)."""
 HOME_SPEED_DPS = 30.0
 """How fast ``HOME`` turns the servo to the low limit."""
+PULSE_US_AT_0 = 1000.0
+PULSE_US_AT_RANGE = 2000.0
+"""The pulse widths (us) of the servo's 0 deg and of its full range: the firmware's
+``US_AT_0`` and ``US_AT_180``, and what the simulated servo turns to."""
 
 
 @dataclass(frozen=True)

@@ -224,6 +224,13 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
     default=None,
     help="Stop after this many real seconds (default: until Ctrl-C).",
 )
+@click.option(
+    "--servo-firmware",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="Run this ELF of the controller's firmware (`todo rig firmware --build`) in simavr "
+    "as the servo controller; the servo follows its pulses.",
+)
 def sim(
     environment: str,
     seed: int,
@@ -231,22 +238,29 @@ def sim(
     speedup: float,
     directory: Path | None,
     duration: float | None,
+    servo_firmware: Path | None,
 ) -> None:
     """Run an emulated camera and servo controller on pseudo-terminals.
 
     Prints `camera: PATH` and `servo: PATH`, then runs until interrupted. Both
     speak the real bytes, fed by the simulator's physics, so `todo record`,
     `todo rig capture` and `todo rig check` work against them as against a rig.
+    With --servo-firmware the controller is the real firmware, run instruction
+    by instruction in simavr (docs/hardware.md).
 
     \b
     Examples:
       todo rig sim --env garden --seed 0 --speedup 4
+      todo rig sim --servo-firmware firmware/todo_servo-uno.elf
       todo record --env garden --camera PATH --servo PATH   (in another shell)
     """
     from thermal_odometry_cli.sim.devices import EmulatedRig, RigWorld
 
     with EmulatedRig(
-        RigWorld(environment, seed, index), speedup=speedup, directory=directory
+        RigWorld(environment, seed, index),
+        speedup=speedup,
+        directory=directory,
+        servo_firmware=servo_firmware,
     ) as emu:
         click.echo(f"camera: {emu.camera_path}")
         click.echo(f"servo: {emu.servo_path}", nl=True)
@@ -260,6 +274,8 @@ def sim(
                 time.sleep(0.1)
                 if emu.failed:
                     raise click.ClickException("an emulated device failed; see the log above")
+                if emu.firmware is not None and not emu.firmware.running:
+                    raise click.ClickException("the firmware in simavr stopped; see the log above")
         except KeyboardInterrupt:
             pass
 
@@ -268,22 +284,114 @@ def sim(
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="Directory to write the sketch into.",
+    default=None,
+    help="Where the sketch, the build or the harness goes (default for --build and "
+    "--flash: ./firmware; --harness: a cache under the temporary directory).",
 )
-def firmware(out: Path) -> None:
-    """Write out the servo controller's Arduino sketch (todo_servo/todo_servo.ino).
+@click.option("--build", is_flag=True, help="Compile the sketch with avr-gcc (arduino-mk).")
+@click.option(
+    "--flash",
+    "flash_port",
+    metavar="PORT",
+    default=None,
+    help="Upload the firmware (built first unless --hex) with avrdude, then check its HELLO.",
+)
+@click.option(
+    "--board",
+    type=click.Choice(["uno", "nano"]),
+    default="uno",
+    show_default=True,
+    help="The ATmega328P board: Uno, or Nano with the current (optiboot) bootloader.",
+)
+@click.option(
+    "--hex",
+    "hex_file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    help="With --flash: upload this .hex instead of building one.",
+)
+@click.option(
+    "--upload-baud",
+    type=click.IntRange(min=1200),
+    default=None,
+    help="With --flash: the bootloader's baud rate (default: the board's; 57600 for a Nano "
+    "with the old bootloader).",
+)
+@click.option(
+    "--harness",
+    is_flag=True,
+    help="Build the simavr harness that runs the firmware's ELF (`todo rig sim --servo-firmware`).",
+)
+@json_option
+def firmware(
+    out: Path | None,
+    build: bool,
+    flash_port: str | None,
+    board: str,
+    hex_file: Path | None,
+    upload_baud: int | None,
+    harness: bool,
+    as_json: bool,
+) -> None:
+    """Write out, build, flash or emulate the servo controller's firmware.
 
-    Flash it with the Arduino IDE or arduino-cli; see docs/hardware.md.
+    With --out only, writes the Arduino sketch (todo_servo/todo_servo.ino) for
+    the Arduino IDE or arduino-cli. --build compiles it for the board with
+    the Arduino AVR core (Debian/Ubuntu: apt-get install gcc-avr avr-libc
+    arduino-core-avr arduino-mk) into todo_servo-BOARD.hex and .elf, and
+    reports flash and RAM use. --flash PORT uploads through the board's
+    bootloader with avrdude, refusing a port that answers as the camera, and
+    says HELLO to the new firmware. --harness builds the simavr program that
+    runs the ELF against the host (apt-get install simavr libsimavr-dev
+    libelf-dev). See docs/hardware.md.
 
     \b
     Examples:
       todo rig firmware --out ./firmware
-      arduino-cli compile --fqbn arduino:avr:uno ./firmware/todo_servo
+      todo rig firmware --build --board nano
+      todo rig firmware --flash /dev/ttyACM0 --board uno
+      todo rig sim --servo-firmware firmware/todo_servo-uno.elf
     """
-    from thermal_odometry_cli.rig.sketch import write_sketch
+    from thermal_odometry_cli.rig import avr
 
-    click.echo(f"wrote {write_sketch(out)}")
+    if hex_file is not None and not flash_port:
+        raise click.UsageError("--hex goes with --flash")
+    if not (build or flash_port or harness):
+        if out is None:
+            raise click.UsageError(
+                "give --out DIR to write the sketch, or --build, --flash or --harness"
+            )
+        from thermal_odometry_cli.rig.sketch import write_sketch
+
+        click.echo(f"wrote {write_sketch(out)}")
+        return
+    result: dict[str, object] = {}
+    if build or (flash_port and hex_file is None):
+        b = avr.build_firmware(board, out or Path("firmware"))
+        result["build"] = b.to_dict()
+        hex_file = b.hex
+        if not as_json:
+            click.echo(
+                f"built {b.hex} and {b.elf} for the {board}: flash {b.flash_bytes} of "
+                f"{b.flash_max} bytes ({100 * b.flash_bytes / b.flash_max:.0f}%), RAM "
+                f"{b.ram_bytes} of {b.ram_max} ({100 * b.ram_bytes / b.ram_max:.0f}%), "
+                f"{len(b.warnings) or 'no'} warning{'s' if len(b.warnings) != 1 else ''}"
+            )
+            for w in b.warnings:
+                click.echo(f"  {w}")
+    if flash_port:
+        assert hex_file is not None
+        version = avr.flash_firmware(flash_port, hex_file, board, upload_baud)
+        result["flash"] = {"port": flash_port, "hex": str(hex_file), "firmware": version}
+        if not as_json:
+            click.echo(f"flashed {hex_file} to {flash_port}: it answers HELLO, firmware {version}")
+    if harness:
+        exe = avr.build_harness(out)
+        result["harness"] = str(exe)
+        if not as_json:
+            click.echo(f"built the simavr harness {exe}")
+    if as_json:
+        echo_json(result)
 
 
 OTHER_ENVIRONMENT = "other:"  # --env other:NAME: an environment not among the paper's four

@@ -134,6 +134,10 @@ class _Numbering:
         self.transfer_s = transfer_s
         self.nominal = run_s + period + transfer_s  # frame 0's arrival, if exposed at RUN
         self.t_ref: float | None = None  # set by the first frame exposed after RUN
+        # t_ref's floor: a quarter period below the first frame's anchor. The camera's
+        # frames come at a phase of their own against RUN (any phase, on a real rig), so
+        # the floor follows the first frame, not RUN's nominal slot.
+        self.floor: float | None = None
         self.anchors: deque[float] = deque(maxlen=64)
         self.pending: list[_Pending] = []
         self.last_index = -1  # the last index appended to the writer
@@ -166,7 +170,9 @@ class _Numbering:
                 k = prev + 1
         if k == own:
             self.anchors.append(arrival_ctrl - k * period)
-            self.t_ref = max(self.nominal - period / 4, float(np.median(self.anchors)))
+            if self.floor is None:
+                self.floor = self.anchors[0] - period / 4
+            self.t_ref = max(self.floor, float(np.median(self.anchors)))
         return k
 
     def take_ready(self, latest_s: float, done: bool) -> list[_Pending]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import logging
 import math
 import os
@@ -165,6 +166,10 @@ class EmulatedRig:
         faults: Faults to inject.
         directory: Where the ``camera`` and ``servo`` links go (default: a new
             temporary directory).
+        servo_firmware: An ELF of the controller's firmware to run in simavr
+            (:class:`~thermal_odometry_cli.sim.avr_servo.FirmwareServo`) instead of
+            the emulated controller: the host talks to the real program, and the
+            servo, so the camera's view, follows the pulses it puts on pin 9.
 
     Raises:
         SimulationError: an environment the simulator has no model of, or
@@ -181,6 +186,7 @@ class EmulatedRig:
         servo: ServoParams | None = None,
         faults: Faults | None = None,
         directory: Path | None = None,
+        servo_firmware: Path | None = None,
     ) -> None:
         from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
         from thermal_odometry_cli.sim.presets import _seed
@@ -211,7 +217,14 @@ class EmulatedRig:
         self.directory = Path(directory or self._tmp.name)  # type: ignore[union-attr]
         self.directory.mkdir(parents=True, exist_ok=True)
         self._camera = _Pty(self.directory / "camera")
-        self._servo = _Pty(self.directory / "servo")
+        self.firmware = None
+        if servo_firmware is not None:
+            from thermal_odometry_cli.sim.avr_servo import FirmwareServo
+
+            self.firmware = FirmwareServo(
+                servo_firmware, self.directory / "servo", speedup=speedup, servo=self.servo_params
+            )
+        self._servo = _Pty(self.directory / "servo") if self.firmware is None else None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
@@ -223,6 +236,9 @@ class EmulatedRig:
         self.auto_mode = True
         self.emissivity = 95
         self.frames_sent = 0
+        # The middle of each sent frame's exposure (virtual s), by a digest of its pixels:
+        # what a test compares a recording's labels with (:meth:`exposure_of`).
+        self.exposures: dict[bytes, float] = {}
         # Controller state.
         self.limits = (0.0, 180.0, 1500.0)
         self.queue: list[tuple[float, int]] = []
@@ -240,7 +256,7 @@ class EmulatedRig:
 
     @property
     def servo_path(self) -> str:
-        return str(self._servo.link)
+        return str(self.directory / "servo")
 
     def now(self) -> float:
         """Virtual seconds since power-on."""
@@ -253,7 +269,10 @@ class EmulatedRig:
 
     def start(self) -> EmulatedRig:
         self._t0 = time.monotonic()
-        for target in (self._run_camera, self._run_servo):
+        if self.firmware is not None:
+            self.firmware.t0 = self._t0
+            self.firmware.start()
+        for target in (self._run_camera,) + ((self._run_servo,) if self._servo else ()):
             t = threading.Thread(
                 target=self._guard, args=(target,), daemon=True, name=target.__name__
             )
@@ -273,7 +292,10 @@ class EmulatedRig:
         for t in self._threads:
             t.join(timeout=5)
         self._camera.unplug()
-        self._servo.unplug()
+        if self._servo is not None:
+            self._servo.unplug()
+        if self.firmware is not None:
+            self.firmware.stop()
         if self._tmp is not None:
             self._tmp.cleanup()
 
@@ -287,6 +309,8 @@ class EmulatedRig:
 
     def heading(self, t: np.ndarray) -> np.ndarray:
         """The servo's true angle at virtual times ``t``."""
+        if self.firmware is not None:
+            return self.firmware.heading(t)
         with self._lock:
             run_at, trace, plan, hold = self.run_at, self.trace, self.plan, self.hold_from
             rest = self.rest_angle
@@ -325,6 +349,12 @@ class EmulatedRig:
         )
 
     # -- the camera --
+
+    def exposure_of(self, pixels: np.ndarray) -> float | None:
+        """The virtual time of the middle of the exposure of a frame this camera sent with
+        these ``(24, 32)`` int16 pixels, or None if it sent none."""
+        key = hashlib.blake2b(np.asarray(pixels, np.int16)[None].tobytes(), digest_size=16)
+        return self.exposures.get(key.digest())
 
     def _run_camera(self) -> None:
         k = 0
@@ -366,6 +396,8 @@ class EmulatedRig:
         # Frames before the plan runs draw their noise from a separate key range.
         number = np.array([k - first if run_at is not None else 10**9 + k])
         pixels, ta = self.camera_model.frames(t, lambda tt: self.heading(tt + offset), number)
+        key = hashlib.blake2b(pixels.tobytes(), digest_size=16).digest()
+        self.exposures[key] = float(t[0]) + offset + self.camera_model.subpage_s
         data = encode_frames(pixels, ta)
         f = self.faults
         self.frames_sent += 1
@@ -404,6 +436,7 @@ class EmulatedRig:
     # -- the servo controller --
 
     def _run_servo(self) -> None:
+        assert self._servo is not None
         buf = b""
         tick = 1.0 / STATUS_HZ
         n = 0
