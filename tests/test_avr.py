@@ -123,6 +123,39 @@ def test_flash_refuses_a_port_that_answers_as_the_camera(
         flash_firmware(rig.camera_path, builds["uno"].hex)
 
 
+def test_flash_uploads_with_avrdude_and_the_uploaded_program_answers(
+    builds: dict[str, FirmwareBuild], harness: Path, tmp_path: Path
+) -> None:
+    from tests.stk500_bootloader import EmulatedBootloader
+
+    hex_file = builds["uno"].hex
+    with EmulatedBootloader(tmp_path / "board", harness, tmp_path) as board:
+        out = CliRunner().invoke(
+            main,
+            ["rig", "firmware", "--flash", str(tmp_path / "board"), "--hex", str(hex_file)],
+        )
+        assert out.exit_code == 0, out.output
+        assert f"flashed {hex_file} to {tmp_path / 'board'}: it answers HELLO, firmware 1.1.0" in (
+            out.output
+        )
+        # avrdude wrote every byte of the program, and nothing else
+        program = (tmp_path / "uploaded.hex").read_text()
+        assert _ihex_bytes(program) == _ihex_bytes(hex_file.read_text())
+        assert max(board.written) < builds["uno"].flash_bytes + 128  # whole pages
+
+
+def _ihex_bytes(text: str) -> bytes:
+    """The data of an Intel HEX file from address 0 (data records only)."""
+    out = bytearray()
+    for line in text.split():
+        rec = bytes.fromhex(line[1:])
+        if rec[3] == 0:
+            at = rec[1] << 8 | rec[2]
+            out[len(out) :] = b"\xff" * max(0, at + rec[0] - len(out))
+            out[at : at + rec[0]] = rec[4 : 4 + rec[0]]
+    return bytes(out).rstrip(b"\xff")
+
+
 def _exchange(port: str, payload: bytes, wait_s: float = 0.5) -> tuple[list[str], list[Status]]:
     """Write ``payload`` at once; the replies and the status lines of the next
     ``wait_s`` wall seconds (every line's checksum checked)."""

@@ -49,8 +49,8 @@ class FirmwareServo:
         t0: The caller's ``time.monotonic()`` at its virtual time 0.
         servo: The servo's response and range.
         harness: The ``todo_simavr`` program (default: built now, or from its cache).
-        bootloader: An Intel HEX to put at its start address and reset into (optiboot:
-            the board as it comes from the factory, waiting for avrdude).
+        hex_image: An Intel HEX to load and reset into instead of (or before) ``elf``:
+            a program as avrdude uploads it, or a bootloader.
     """
 
     def __init__(
@@ -62,7 +62,7 @@ class FirmwareServo:
         t0: float | None = None,
         servo: ServoParams | None = None,
         harness: Path | None = None,
-        bootloader: Path | None = None,
+        hex_image: Path | None = None,
     ) -> None:
         if elf is not None and not Path(elf).is_file():
             raise SimulationError(
@@ -72,7 +72,7 @@ class FirmwareServo:
         self.t0 = time.monotonic() if t0 is None else t0
         self.servo = servo or ServoParams()
         self.harness = harness
-        self.bootloader = bootloader
+        self.hex_image = hex_image
         self._lock = threading.Lock()
         self._ends: list[float] = []  # virtual time each pulse ended
         self._rises: list[float] = []  # AVR time (s since its reset) each pulse rose
@@ -90,7 +90,7 @@ class FirmwareServo:
 
         exe = self.harness or build_harness()
         cmd = [str(exe), "--speedup", repr(self.speedup), "--link", str(self.link)]
-        cmd += ["--bootloader", str(self.bootloader)] if self.bootloader else []
+        cmd += ["--hex", str(self.hex_image)] if self.hex_image else []
         cmd += [str(self.elf)] if self.elf else []
         self._proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1

@@ -4,7 +4,10 @@
 // servo pin watched. Built by `todo rig firmware --harness` against libsimavr;
 // run by `todo rig sim --servo-firmware ELF`.
 //
-//   todo_simavr [--speedup S] [--bootloader HEX] [--link PATH] [FIRMWARE.elf]
+//   todo_simavr [--speedup S] [--hex FILE.hex] [--link PATH] [FIRMWARE.elf]
+//
+// --hex loads an Intel HEX (a bootloader, or a program as avrdude uploads it)
+// and resets to its lowest address.
 //
 // stdout, one line each (the host reads them):
 //   uart PATH            the pty the AVR's USART0 is on (first line)
@@ -123,9 +126,9 @@ static void feed_uart(void) {
   }
 }
 
-// A bootloader (optiboot) at the top of the flash, as a board leaves the factory:
-// BOOTRST set, so reset starts it; the stack pointer at the end of RAM, as after a
-// hardware reset (the bootloader does not set it). Intel HEX records 00 (data),
+// An Intel HEX in the flash, and a reset to its lowest address: a bootloader at
+// the top (BOOTRST set), or a program at 0; the stack pointer at the end of RAM, as
+// after a hardware reset (a bootloader does not set it). Intel HEX records 00 (data),
 // 01 (end), 02/04 (segment/linear base) are read; 03/05 (start address) and data
 // past the flash are skipped (simavr's own reader refuses the .hex optiboot ships).
 static int load_hex(const char *path) {
@@ -161,15 +164,15 @@ static int load_hex(const char *path) {
 
 int main(int argc, char **argv) {
   double speedup = 1.0;
-  const char *boot = NULL, *elf = NULL, *link = NULL;
+  const char *hex = NULL, *elf = NULL, *link = NULL;
   for (int i = 1; i < argc; i++) {
     if (!strcmp(argv[i], "--speedup") && i + 1 < argc) speedup = atof(argv[++i]);
-    else if (!strcmp(argv[i], "--bootloader") && i + 1 < argc) boot = argv[++i];
+    else if (!strcmp(argv[i], "--hex") && i + 1 < argc) hex = argv[++i];
     else if (!strcmp(argv[i], "--link") && i + 1 < argc) link = argv[++i];
     else if (argv[i][0] != '-') elf = argv[i];
-    else { fprintf(stderr, "usage: todo_simavr [--speedup S] [--bootloader HEX] [--link PATH] [ELF]\n"); return 2; }
+    else { fprintf(stderr, "usage: todo_simavr [--speedup S] [--hex HEX] [--link PATH] [ELF]\n"); return 2; }
   }
-  if ((!elf && !boot) || !(speedup > 0)) { fprintf(stderr, "todo_simavr: nothing to run\n"); return 2; }
+  if ((!elf && !hex) || !(speedup > 0)) { fprintf(stderr, "todo_simavr: nothing to run\n"); return 2; }
   setvbuf(stdout, NULL, _IOLBF, 0);
   elf_firmware_t f;
   memset(&f, 0, sizeof f);
@@ -182,7 +185,7 @@ int main(int argc, char **argv) {
   f.frequency = F_CPU;
   if (elf) avr_load_firmware(avr, &f);
   avr->frequency = F_CPU;
-  if (boot && load_hex(boot)) { fprintf(stderr, "todo_simavr: cannot read %s\n", boot); return 1; }
+  if (hex && load_hex(hex)) { fprintf(stderr, "todo_simavr: cannot read %s\n", hex); return 1; }
   uint32_t flags = 0;  // no echo of the UART on simavr's own stdout, no sleeping in its polls
   avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
   flags &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
