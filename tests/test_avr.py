@@ -344,3 +344,22 @@ def test_todo_rig_firmware_builds_and_rig_sim_runs_the_elf(tmp_path: Path, harne
     )
     assert sim.exit_code == 0, sim.output
     assert f"servo: {tmp_path / 'r' / 'servo'}" in sim.output
+
+
+def test_the_handshake_waits_out_the_boards_reset_and_a_burst_fits_the_receive_buffer(
+    builds: dict[str, FirmwareBuild], harness: Path, tmp_path: Path
+) -> None:
+    link = tmp_path / "servo"
+    with FirmwareServo(
+        builds["uno"].elf, link, speedup=1.0, harness=harness, reset_delay_s=1.2
+    ) as fw:
+        t = time.monotonic()
+        with ServoController(str(link), timeout=1.0) as s:  # HELLO again until it answers
+            assert s.info is not None and s.info.firmware == "1.1.0"
+        assert time.monotonic() - t >= 1.0  # it was in its bootloader meanwhile
+        assert fw.running
+        # 7 commands at once (63 bytes, the AVR's receive buffer holds 64) while it
+        # streams: every one answered, every line intact, no status line lost
+        replies, status = _exchange(str(link), format_line("HELLO") * 7, 1.0)
+        assert replies == ["TODO-SERVO 1 fw=1.1.0 range=180 max=350"] * 7
+        assert set(np.diff([st.ms for st in status])) == {20}

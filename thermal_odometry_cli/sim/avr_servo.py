@@ -51,6 +51,9 @@ class FirmwareServo:
         harness: The ``todo_simavr`` program (default: built now, or from its cache).
         hex_image: An Intel HEX to load and reset into instead of (or before) ``elf``:
             a program as avrdude uploads it, or a bootloader.
+        reset_delay_s: Wall seconds the AVR sits in its bootloader before the program
+            starts, dropping what the host sends (a board the host's opening of the port
+            reset: about 0.5-1.6 s on an Uno).
     """
 
     def __init__(
@@ -63,6 +66,7 @@ class FirmwareServo:
         servo: ServoParams | None = None,
         harness: Path | None = None,
         hex_image: Path | None = None,
+        reset_delay_s: float = 0.0,
     ) -> None:
         if elf is not None and not Path(elf).is_file():
             raise SimulationError(
@@ -73,12 +77,12 @@ class FirmwareServo:
         self.servo = servo or ServoParams()
         self.harness = harness
         self.hex_image = hex_image
+        self.reset_delay_s = reset_delay_s
         self._lock = threading.Lock()
         self._ends: list[float] = []  # virtual time each pulse ended
         self._rises: list[float] = []  # AVR time (s since its reset) each pulse rose
         self._widths: list[float] = []  # its width, us
         self._state: list[tuple[float, float]] = []  # servo (angle, speed) as it ended
-        self._start_v = 0.0
         self._proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None
         self.lag_s = 0.0  # how far the AVR fell behind the wall clock, at worst
@@ -90,6 +94,7 @@ class FirmwareServo:
 
         exe = self.harness or build_harness()
         cmd = [str(exe), "--speedup", repr(self.speedup), "--link", str(self.link)]
+        cmd += ["--reset-delay", repr(self.reset_delay_s)]
         cmd += ["--hex", str(self.hex_image)] if self.hex_image else []
         cmd += [str(self.elf)] if self.elf else []
         self._proc = subprocess.Popen(
@@ -97,9 +102,8 @@ class FirmwareServo:
         )
         assert self._proc.stdout is not None
         for line in self._proc.stdout:
-            if line.startswith("start "):
-                self._start_v = (float(line.split()[1]) - self.t0) * self.speedup
-                break
+            if line.startswith("uart "):
+                break  # its port is there (the program may still be in its reset delay)
         else:
             err = self._proc.stderr.read() if self._proc.stderr else ""
             raise SimulationError(f"the simavr harness did not start: {err.strip()[-400:]}")

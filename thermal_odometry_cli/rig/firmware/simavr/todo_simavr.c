@@ -4,10 +4,12 @@
 // servo pin watched. Built by `todo rig firmware --harness` against libsimavr;
 // run by `todo rig sim --servo-firmware ELF`.
 //
-//   todo_simavr [--speedup S] [--hex FILE.hex] [--link PATH] [FIRMWARE.elf]
+//   todo_simavr [--speedup S] [--reset-delay S] [--hex FILE.hex] [--link PATH] [FIRMWARE.elf]
 //
 // --hex loads an Intel HEX (a bootloader, or a program as avrdude uploads it)
-// and resets to its lowest address.
+// and resets to its lowest address. --reset-delay holds the AVR in its
+// bootloader (the bytes the host sends are dropped) for that many wall seconds
+// after the port appears, as a board that the host's opening of it reset.
 //
 // stdout, one line each (the host reads them):
 //   uart PATH            the pty the AVR's USART0 is on (first line)
@@ -163,14 +165,15 @@ static int load_hex(const char *path) {
 }
 
 int main(int argc, char **argv) {
-  double speedup = 1.0;
+  double speedup = 1.0, reset_delay = 0.0;
   const char *hex = NULL, *elf = NULL, *link = NULL;
   for (int i = 1; i < argc; i++) {
     if (!strcmp(argv[i], "--speedup") && i + 1 < argc) speedup = atof(argv[++i]);
+    else if (!strcmp(argv[i], "--reset-delay") && i + 1 < argc) reset_delay = atof(argv[++i]);
     else if (!strcmp(argv[i], "--hex") && i + 1 < argc) hex = argv[++i];
     else if (!strcmp(argv[i], "--link") && i + 1 < argc) link = argv[++i];
     else if (argv[i][0] != '-') elf = argv[i];
-    else { fprintf(stderr, "usage: todo_simavr [--speedup S] [--hex HEX] [--link PATH] [ELF]\n"); return 2; }
+    else { fprintf(stderr, "usage: todo_simavr [--speedup S] [--reset-delay S] [--hex HEX] [--link PATH] [ELF]\n"); return 2; }
   }
   if ((!elf && !hex) || !(speedup > 0)) { fprintf(stderr, "todo_simavr: nothing to run\n"); return 2; }
   setvbuf(stdout, NULL, _IOLBF, 0);
@@ -197,6 +200,15 @@ int main(int argc, char **argv) {
   if (master < 0) { perror("todo_simavr: pty"); return 1; }
   signal(SIGINT, on_stop);
   signal(SIGTERM, on_stop);
+  // An Uno or a Nano resets when the host opens its port and sits in its bootloader
+  // for a while, which ignores what is not its own protocol: so many seconds of it.
+  double booting = wall() + reset_delay;
+  while (!stopping && wall() < booting) {
+    unsigned char junk[256];
+    while (read(master, junk, sizeof junk) > 0) {
+    }
+    usleep(1000);
+  }
   double t0 = wall(), last_lag = 0;
   printf("start %.6f\n", t0);
   const double per_s = F_CPU * speedup;  // AVR cycles per wall second
