@@ -515,3 +515,25 @@ def test_the_sweep_reports_the_calibrated_baseline_beside_the_raw_one(tmp_path: 
     assert md[0].endswith("| baseline RMSE median | calibrated baseline RMSE median |")
     assert md[2].endswith("| 1.80 | 1.65 |")
     assert md[-1].endswith("| 1.80 | 1.65 | 1.0024 |")
+
+
+def test_the_shared_shift_cache_estimates_a_changed_acquisition_again(tiny_copy: Path) -> None:
+    import os
+
+    from thermal_odometry_cli.evaluation.calibration import acquisition_shifts
+    from thermal_odometry_cli.lens import Lens
+
+    cache = ShiftCache(limit=1)
+    acq = Manifest.read(tiny_copy).acquisitions[0].id
+    first = acquisition_shifts(tiny_copy, acq, Lens(), True, cache)
+    assert acquisition_shifts(tiny_copy, acq, Lens(), True, cache) is first  # a hit
+    shard = next((tiny_copy / "acquisitions" / acq).glob("*.parquet"))
+    st = shard.stat()
+    os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns + 1))  # touched: estimated again
+    again = acquisition_shifts(tiny_copy, acq, Lens(), True, cache)
+    assert again is not first
+    np.testing.assert_array_equal(again.shifts, first.shifts)
+    other = Manifest.read(tiny_copy).acquisitions[1].id
+    acquisition_shifts(tiny_copy, other, Lens(), True, cache)  # the limit evicts the oldest
+    assert cache.get(tiny_copy, acq, Lens(), True) is None
+    assert ShiftCache.shared() is ShiftCache.shared()

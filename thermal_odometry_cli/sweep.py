@@ -370,7 +370,7 @@ def collect_results(
     """
     rows = []
     base_cache: dict[tuple[int, int], BaselineResult] = {}
-    shifts = ShiftCache()  # every fold and Nf calibrates on nearly the same acquisitions
+    shifts = ShiftCache.shared()  # every fold and Nf calibrates on nearly the same ones
     for nf, nr, k in grid:
         cnn = evaluate_model(data, k, run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE)
         key = (max(nf, 2), k)

@@ -29,6 +29,7 @@ refuses a fold that lists a held-out acquisition among them.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from thermal_odometry_cli.dataset.reader import Frames, load_frames
-from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.schema import ACQUISITIONS_DIR, Manifest
 from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.windows import window_starts
 from thermal_odometry_cli.errors import ThermalOdometryError
@@ -268,25 +269,51 @@ class AcquisitionShifts:
 
 
 class ShiftCache:
-    """Pair shifts by acquisition and lens, shared by every fold and Nf of one evaluation.
+    """Pair shifts by acquisition and lens, shared by every fold and Nf of an evaluation.
 
     A pair's shift does not depend on the fold or on Nf, and every fold trains on
     nearly every acquisition: ``todo eval --fold all`` and ``todo sweep`` estimate
-    each acquisition once instead of once per fold and Nf.
+    each acquisition once instead of once per fold and Nf. An entry is keyed by the
+    acquisition's files (names, sizes, modification times), so a changed, repaired or
+    re-simulated acquisition is estimated again; :meth:`shared` is the process's own,
+    which keeps the last ``limit`` acquisitions across evaluations.
     """
 
-    def __init__(self) -> None:
-        self._store: dict[tuple[str, str, Lens, bool], AcquisitionShifts] = {}
+    _shared: ShiftCache | None = None
+
+    def __init__(self, limit: int | None = None) -> None:
+        self._store: dict[tuple[object, ...], AcquisitionShifts] = {}
+        self.limit = limit
+
+    @classmethod
+    def shared(cls) -> ShiftCache:
+        """The process-wide cache (64 acquisitions)."""
+        if cls._shared is None:
+            cls._shared = cls(limit=64)
+        return cls._shared
+
+    @staticmethod
+    def _key(data: Path, acquisition: str, lens: Lens, chess: bool) -> tuple[object, ...]:
+        folder = Path(data).resolve() / ACQUISITIONS_DIR / acquisition
+        files = []
+        for f in sorted(folder.rglob("*")) if folder.is_dir() else []:
+            with contextlib.suppress(OSError):
+                st = f.stat()
+                if f.is_file():
+                    files.append((str(f.relative_to(folder)), st.st_size, st.st_mtime_ns))
+        return (str(folder), lens, chess, tuple(files))
 
     def get(
         self, data: Path, acquisition: str, lens: Lens, chess: bool
     ) -> AcquisitionShifts | None:
-        return self._store.get((str(Path(data).resolve()), acquisition, lens, chess))
+        return self._store.get(self._key(data, acquisition, lens, chess))
 
     def put(
         self, data: Path, acquisition: str, lens: Lens, chess: bool, shifts: AcquisitionShifts
     ) -> None:
-        self._store[(str(Path(data).resolve()), acquisition, lens, chess)] = shifts
+        self._store[self._key(data, acquisition, lens, chess)] = shifts
+        while self.limit is not None and len(self._store) > self.limit:
+            del self._store[next(iter(self._store))]  # the oldest
 
 
 def acquisition_shifts(

@@ -148,7 +148,7 @@ def evaluate_folds(
             f"for every fold); {len(folds) - len(missing)} of {len(folds)} folds have a run"
         )
     results = []
-    cache = ShiftCache()  # the folds share their training acquisitions
+    cache = ShiftCache.shared()  # the folds share their training acquisitions
     for k in folds:
         path = run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE
         both = evaluate_with_baseline(data, k, path, plots, lens=lens, cache=cache)
