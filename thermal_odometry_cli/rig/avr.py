@@ -85,8 +85,8 @@ class FirmwareBuild:
         return d
 
 
-def _missing(tools: list[str], packages: str) -> None:
-    gone = [t for t in tools if shutil.which(t) is None]
+def _missing(tools: list[str], packages: str, files: tuple[Path, ...] = ()) -> None:
+    gone = [t for t in tools if shutil.which(t) is None] + [str(f) for f in files if not f.exists()]
     if gone:
         raise ToolchainError(
             f"{', '.join(gone)} not found. On Debian or Ubuntu: sudo apt-get install {packages}. "
@@ -129,9 +129,7 @@ def build_firmware(board: str = "uno", out: Path = Path("firmware")) -> Firmware
     """
     if board not in BOARDS:
         raise ToolchainError(f"--board must be one of {', '.join(BOARDS)}, got {board!r}")
-    _missing(["avr-gcc", "avr-size", "make"], PACKAGES_BUILD)
-    if not ARDUINO_MK.exists():
-        _missing(["arduino-mk-is-missing"], PACKAGES_BUILD)
+    _missing(["avr-gcc", "avr-size", "make"], PACKAGES_BUILD, (ARDUINO_MK,))
     b = BOARDS[board]
     sketch = out / SKETCH_NAME
     sketch.mkdir(parents=True, exist_ok=True)
