@@ -283,11 +283,23 @@ def test_in_simavr_stop_comes_to_rest_within_the_stopping_distance(
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
             status += s.poll()
-    assert status[-1].phase == "I" and status[-1].speed_dps == 0.0
+        assert status[-1].phase == "I" and status[-1].speed_dps == 0.0
+        rest = status[-1]
+        # HOME from there: a 30 deg/s trapezoid to the low limit, at rest there
+        s.home()
+        end = time.monotonic() + (rest.angle_deg / 30 + 1.0) / SPEEDUP + 2.0
+        homing: list[Status] = []
+        while time.monotonic() < end and (not homing or homing[-1].angle_deg > 0):
+            homing += s.poll()
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            homing += s.poll()
     distance = 200.0**2 / (2 * 1500)  # 13.3 deg
     # the host's STOP arrives within a few status lines of the one it saw
-    assert stop_at.angle_deg < status[-1].angle_deg <= stop_at.angle_deg + distance + 200 * 0.1
+    assert stop_at.angle_deg < rest.angle_deg <= stop_at.angle_deg + distance + 200 * 0.1
     assert max(st.angle_deg for st in status) <= 180.0
+    assert homing[-1].angle_deg == 0.0 and homing[-1].phase == "I"
+    assert min(st.speed_dps for st in homing) == -30.0
 
 
 def test_record_against_the_firmware_in_simavr_labels_what_its_pulses_turned(
