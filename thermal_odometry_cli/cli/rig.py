@@ -25,6 +25,7 @@ from thermal_odometry_cli.cli.common import (
     quiet_option,
 )
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
+from thermal_odometry_cli.rig.avr import BOARDS
 from thermal_odometry_cli.rig.capture import CAPTURE_TIMEOUT_S, frames_text
 
 if TYPE_CHECKING:
@@ -298,10 +299,10 @@ def sim(
 )
 @click.option(
     "--board",
-    type=click.Choice(["uno", "nano"]),
+    type=click.Choice(list(BOARDS)),
     default="uno",
     show_default=True,
-    help="The ATmega328P board: Uno, or Nano with the current (optiboot) bootloader.",
+    help="The ATmega328P board: " + "; ".join(f"{k}: {b.what}" for k, b in BOARDS.items()) + ".",
 )
 @click.option(
     "--hex",
