@@ -262,6 +262,7 @@ def test_todo_baseline_refuses_a_leaked_fold_in_one_line(tiny_copy: Path) -> Non
     )
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_no_held_out_frame_reaches_the_fit(
     tiny_with_folds: Path,
     fold1: tuple[Fold, Calibration],
@@ -423,6 +424,7 @@ def test_todo_baseline_prints_the_calibration_after_the_raw_numbers(
     assert len(lines) == 16 + 1 + 15
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_declaring_the_recorded_lens_calibrates_the_realistic_baseline(
     tiny_with_folds: Path,
 ) -> None:

@@ -34,6 +34,7 @@ def trained(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     return runs
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_eval_fold_all_prints_every_fold_and_the_median(
     tiny_with_folds: Path, trained: Path
 ) -> None:
@@ -131,6 +132,7 @@ def test_sweep_json_is_one_object_with_the_results(tiny_with_folds: Path, tmp_pa
     assert "the first run to train: about" in r.stderr
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_eval_calibrates_the_baseline_through_the_declared_lens(
     tiny_with_folds: Path, trained: Path
 ) -> None:

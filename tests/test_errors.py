@@ -60,6 +60,7 @@ def _read_only_run(ds: Path, ro: Path, rw: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_every_command_on_read_only_folders_ends_in_one_error_line(
     tiny_with_folds: Path, tmp_path: Path
@@ -176,6 +177,7 @@ def test_a_damaged_run_file_is_a_clear_error(checkpoint: Path, tiny_with_folds: 
         run_file.write_text(saved)
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_eval_warns_when_the_run_was_trained_on_other_data(
     checkpoint: Path, tiny_with_folds: Path, tmp_path: Path
 ) -> None:

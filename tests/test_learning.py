@@ -223,6 +223,7 @@ def test_denormals_are_flushed_while_training_and_only_then() -> None:
     assert denormal() != 0.0
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_flushing_denormals_does_not_change_what_a_run_learns(
     tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -275,6 +276,7 @@ def test_training_on_cuda_matches_the_cpu_within_tolerance(tiny: Path, tmp_path:
     assert b.rmse == pytest.approx(a.rmse, rel=1e-2)
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_bf16_is_its_own_recipe_and_fp32_runs_stay_the_same_run(tiny: Path, tmp_path: Path) -> None:
     fp32 = TrainConfig(data=tiny, runs=tmp_path, fold=1, epochs=2, threads=1)
     assert "precision" not in fp32.recipe() and "device" not in fp32.recipe()
@@ -383,6 +385,7 @@ def test_the_baseline_estimates_each_shared_pair_once_with_the_same_numbers(tiny
 # --- the commands ------------------------------------------------------------
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_split_train_eval_baseline_and_demo_commands(tiny: Path, tmp_path: Path) -> None:
     from click.testing import CliRunner
 

@@ -260,6 +260,9 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
     assert sorted([*info["fit_acquisitions"], *val]) == sorted(f.train)
     assert not set(info["fit_acquisitions"]) & set(val)
     assert len(r.inner_val_rmse) == 1 and r.inner_val_rmse[0] > 0
+    # by environment too: with garden the only one held out, the same number
+    assert r.inner_val_rmse_by_env == {"garden": r.inner_val_rmse}
+    assert info["inner_validation"]["rmse_by_environment"] == {"garden": r.inner_val_rmse}
     assert info["recipe"]["inner_val"] is True
 
 

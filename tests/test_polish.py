@@ -323,6 +323,7 @@ def test_eval_plots_show_the_baseline_beside_the_cnn_with_a_legend(
     assert ORANGE not in _colours(tmp_path / "alone" / "eval-fold-2-error-by-speed.png")
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_todo_eval_draws_the_baseline_into_its_plots(tiny_with_folds: Path, tmp_path: Path) -> None:
     from thermal_odometry_cli.evaluation.evaluate import evaluate_with_baseline
     from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE

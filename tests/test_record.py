@@ -36,6 +36,7 @@ def run(root: Path, rig: EmulatedRig, frames: int = 480, **kw: object) -> object
     return record(config)
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_record_gives_the_frames_todo_simulate_gives(tmp_path: Path) -> None:
     # At 2x real time a frame period is 62.5 ms. At 5x (25 ms) a host that is late by
     # half a period (12.5 ms) for several frames in a row, as a loaded 2-core machine

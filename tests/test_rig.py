@@ -217,6 +217,7 @@ def test_the_controller_answers_byte_for_byte(rig: EmulatedRig) -> None:
         port.close()
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_record_without_ports_says_which_it_found(tmp_path: object) -> None:
     from click.testing import CliRunner
 

@@ -136,9 +136,10 @@ def _die_closing_the_third(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize(
     "interrupt",
     [
-        _stop_starting_the_third,
+        # two of the four by default, all with pytest -m slow (.ci/run runs them)
+        pytest.param(_stop_starting_the_third, marks=pytest.mark.slow),
         _stop_rendering_the_third,
-        _stop_after_the_frames_of_the_third,
+        pytest.param(_stop_after_the_frames_of_the_third, marks=pytest.mark.slow),
         _die_closing_the_third,
     ],
 )
@@ -197,6 +198,7 @@ def test_an_acquisition_cut_short_is_simulated_again_from_its_start(
     assert_same_dataset(cut.data, config.data)
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_resume_after_a_kill_gives_the_uninterrupted_files(whole: Path, tmp_path: Path) -> None:
     root = tmp_path / "tiny"
     cmd = [sys.executable, "-m", "thermal_odometry_cli", "simulate", "--preset", "tiny"]

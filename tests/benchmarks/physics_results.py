@@ -283,7 +283,14 @@ def main() -> None:
             "baseline": _summary(base.to_dict()),
             "calibrated": _summary(base.calibrated.to_dict()),
             "calibration": base.calibration.to_dict(),
-            **({"inner_val_rmse": r.inner_val_rmse} if not args.no_cnn and args.inner_val else {}),
+            **(
+                {
+                    "inner_val_rmse": r.inner_val_rmse,
+                    "inner_val_rmse_by_environment": r.inner_val_rmse_by_env,
+                }
+                if not args.no_cnn and args.inner_val
+                else {}
+            ),
         }
         path.write_text(json.dumps(row, indent=1) + "\n")
         rows.append(row)

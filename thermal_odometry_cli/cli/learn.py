@@ -423,6 +423,11 @@ def train(
                 f"  inner validation RMSE {r.inner_val_rmse[-1]:.2f} deg/s after the last "
                 f"epoch, {r.inner_val_rmse[best]:.2f} after epoch {best + 1} (the lowest)"
             )
+            if r.inner_val_rmse_by_env:
+                click.echo(
+                    "  by environment, after the last epoch: "
+                    + ", ".join(f"{e} {v[-1]:.2f}" for e, v in r.inner_val_rmse_by_env.items())
+                )
     if as_json:
         echo_json({"nf": nf, "nr": nr, "model": model, "data": str(data), "runs": done})
 

@@ -170,6 +170,7 @@ class RunResult:
     skipped: bool = False
     fold: int = field(kw_only=True)
     inner_val_rmse: list[float] = field(default_factory=list, kw_only=True)
+    inner_val_rmse_by_env: dict[str, list[float]] = field(default_factory=dict, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
         """One run of ``todo train --json`` (no seconds for a run finished before)."""
@@ -184,6 +185,11 @@ class RunResult:
             "loss_last": self.losses[-1],
             "seconds": None if self.skipped else round(self.seconds, 3),
             **({"inner_val_rmse": self.inner_val_rmse} if self.inner_val_rmse else {}),
+            **(
+                {"inner_val_rmse_by_environment": self.inner_val_rmse_by_env}
+                if self.inner_val_rmse_by_env
+                else {}
+            ),
         }
 
 
@@ -325,6 +331,9 @@ def train(
                 skipped=True,
                 fold=config.fold,
                 inner_val_rmse=list(info.get("inner_validation", {}).get("rmse", [])),
+                inner_val_rmse_by_env=dict(
+                    info.get("inner_validation", {}).get("rmse_by_environment", {})
+                ),
             )
         if not config.resume:
             raise TrainingError(
@@ -347,6 +356,10 @@ def train(
     x_np, y_np, norm = prepare(config, fit_ids)
     val = _validation_windows(config, val_ids, norm) if val_ids else None
     val_rmse: list[float] = list((info or {}).get("inner_validation", {}).get("rmse", []))
+    val_by_env: dict[str, list[float]] = {
+        k: list(v)
+        for k, v in (info or {}).get("inner_validation", {}).get("rmse_by_environment", {}).items()
+    }
     # before torch starts its worker threads, so that they inherit the mode
     with denormals_flushed():
         threads = set_threads(config.threads)
@@ -422,8 +435,15 @@ def train(
             bar.update(1)
             bar.set_postfix_str(f"loss {losses[-1]:.5f}")
             if val is not None:
-                val_rmse.append(_rmse(model, *val))
-                run_info["inner_validation"] = {"acquisitions": val_ids, "rmse": val_rmse}
+                overall, by_env = _rmse(model, *val)
+                val_rmse.append(overall)
+                for env, r in by_env.items():
+                    val_by_env.setdefault(env, []).append(r)
+                run_info["inner_validation"] = {
+                    "acquisitions": val_ids,
+                    "rmse": val_rmse,
+                    "rmse_by_environment": val_by_env,
+                }
                 bar.set_postfix_str(f"loss {losses[-1]:.5f}, inner val {val_rmse[-1]:.2f} deg/s")
             _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
         bar.close()
@@ -436,30 +456,44 @@ def train(
             time.perf_counter() - t0,
             fold=config.fold,
             inner_val_rmse=val_rmse,
+            inner_val_rmse_by_env=val_by_env,
         )
 
 
 def _windows(config: TrainConfig, ids: list[str]) -> Any:
     """The windows of acquisitions ``ids``: the segments' (the paper's), or with
     ``every_frame`` one at every frame, labelled from the angle track."""
+    return _windows_and_envs(config, ids)[0]
+
+
+def _windows_and_envs(config: TrainConfig, ids: list[str]) -> tuple[Any, Any]:
+    """:func:`_windows`, and the environment of each window's acquisition."""
+    import numpy as np
+
     from thermal_odometry_cli.dataset.reader import load_frames
     from thermal_odometry_cli.dataset.windows import every_frame_windows, make_windows
 
     frames = load_frames(config.data, acquisitions=ids, pixels="celsius")
     if config.every_frame:
         fps = Manifest.read(config.data).sensor.fps
-        return every_frame_windows(frames, config.nf, config.nr, fps)
-    return make_windows(frames, config.nf, config.nr)
+        w = every_frame_windows(frames, config.nf, config.nr, fps)
+    else:
+        w = make_windows(frames, config.nf, config.nr)
+    return w, np.asarray(frames.environments)[w.acquisition]
 
 
-def _validation_windows(config: TrainConfig, val_ids: list[str], norm: Any) -> tuple[Any, Any]:
-    """The inner validation windows (normalised as the training windows) and labels."""
-    w = _windows(config, val_ids)
-    return norm.apply(w.x), w.y
+def _validation_windows(config: TrainConfig, val_ids: list[str], norm: Any) -> tuple[Any, Any, Any]:
+    """The inner validation windows (normalised as the training windows), their labels
+    and each one's environment."""
+    w, envs = _windows_and_envs(config, val_ids)
+    return norm.apply(w.x), w.y, envs
 
 
-def _rmse(model: Any, x: Any, y: Any, batch: int = 1024) -> float:
-    """The model's RMSE (deg/s) on normalised windows ``x``; leaves it in training mode."""
+def _rmse(
+    model: Any, x: Any, y: Any, groups: Any = None, batch: int = 1024
+) -> tuple[float, dict[str, float]]:
+    """The model's RMSE (deg/s) on normalised windows ``x``, overall and by ``groups``
+    (e.g. each window's environment); leaves it in training mode."""
     import numpy as np
     import torch
 
@@ -475,7 +509,15 @@ def _rmse(model: Any, x: Any, y: Any, batch: int = 1024) -> float:
             ]
         )
     model.train()
-    return float(np.sqrt(np.mean((pred * TARGET_SCALE - y) ** 2)))
+    sq = (pred * TARGET_SCALE - y) ** 2
+    by = (
+        {}
+        if groups is None
+        else {
+            str(g): float(np.sqrt(np.mean(sq[groups == g]))) for g in sorted(set(groups.tolist()))
+        }
+    )
+    return float(np.sqrt(np.mean(sq))), by
 
 
 @dataclass(frozen=True)
