@@ -162,6 +162,7 @@ def test_apply_mixes_turns_and_negates_the_label_of_turned_windows() -> None:
     assert xb.mean(dim=(1, 2, 3)).abs().max() < 1e-5  # still zero-mean windows
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_augmented_training_is_its_own_recipe_and_deterministic(
     tiny_with_folds: Path, tmp_path: Path
 ) -> None:

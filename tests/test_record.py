@@ -209,6 +209,7 @@ def test_resume_numbers_its_segments_after_the_old_ones(
     assert new[new >= 0].min() > first.segment_id.max()  # the new session's segments are new
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_a_camera_port_answers_the_servo_probe_without_a_traceback(tmp_path: Path) -> None:
     from click.testing import CliRunner
 

@@ -147,6 +147,7 @@ def test_the_ray_backend_gives_the_local_results_table(
             assert float(r[key]) == pytest.approx(float(lo[key]), rel=1e-6), key
 
 
+@pytest.mark.slow  # opt-in (pytest -m slow); .ci/run runs it
 def test_results_are_recomputed_from_the_run_directories(tiny: Path, tmp_path: Path) -> None:
     config = SweepConfig(
         data=tiny, runs=tmp_path / "runs", nf=(3,), nr=(1, 2), folds=(1, 2), epochs=1, jobs=1
