@@ -24,10 +24,11 @@ from __future__ import annotations
 import logging
 import math
 import subprocess
+import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -85,6 +86,7 @@ class FirmwareServo:
         self._state: list[tuple[float, float]] = []  # servo (angle, speed) as it ended
         self._proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None
+        self._errors: IO[str] | None = None
         self.lag_s = 0.0  # how far the AVR fell behind the wall clock, at worst
 
     # -- life cycle --
@@ -97,15 +99,20 @@ class FirmwareServo:
         cmd += ["--reset-delay", repr(self.reset_delay_s)]
         cmd += ["--hex", str(self.hex_image)] if self.hex_image else []
         cmd += [str(self.elf)] if self.elf else []
+        # simavr's messages go to a file, not a pipe: nothing reads a pipe while it runs,
+        # and a full one would stop the AVR
+        self._errors = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (closed by stop)
         self._proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+            cmd, stdout=subprocess.PIPE, stderr=self._errors, text=True, bufsize=1
         )
         assert self._proc.stdout is not None
         for line in self._proc.stdout:
             if line.startswith("uart "):
                 break  # its port is there (the program may still be in its reset delay)
         else:
-            err = self._proc.stderr.read() if self._proc.stderr else ""
+            self._proc.wait()
+            self._errors.seek(0)
+            err = self._errors.read()
             raise SimulationError(f"the simavr harness did not start: {err.strip()[-400:]}")
         self._reader = threading.Thread(target=self._read, daemon=True, name="simavr-pulses")
         self._reader.start()
@@ -120,6 +127,8 @@ class FirmwareServo:
                 self._proc.kill()
         if self._reader:
             self._reader.join(timeout=5)
+        if self._errors is not None:
+            self._errors.close()
 
     def __enter__(self) -> FirmwareServo:
         return self.start()
