@@ -44,6 +44,16 @@ def tiny_with_folds(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def tiny_run(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The paper's CNN trained 2 epochs on fold 1 of the tiny preset (one thread), shared
+    read-only: its run directory."""
+    from thermal_odometry_cli.training.fit import TrainConfig, train
+
+    runs = tmp_path_factory.mktemp("tiny-runs")
+    return train(TrainConfig(data=tiny_with_folds, runs=runs, fold=1, epochs=2, threads=1)).run_dir
+
+
 @pytest.fixture
 def interrupt_after_first_epoch(monkeypatch: pytest.MonkeyPatch) -> Callable[[Any], None]:
     """A function that trains a config and stops it as Ctrl-C would, right after its first

@@ -26,7 +26,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("model", ("model",)),
     ("training", ("training",)),
     ("evaluation", ("evaluation", "viz")),
-    ("pipelines", ("sweep", "demo")),
+    ("pipelines", ("sweep", "demo", "live")),
     ("release", ("release",)),
     ("cli", ("cli", "__main__")),
 ]

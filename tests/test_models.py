@@ -139,7 +139,7 @@ def test_corr_trained_on_tiny_beats_the_mean_and_mirrors(
     # the held-out windows mirrored with the label negated: the negated speeds
     from thermal_odometry_cli.dataset.reader import load_frames
     from thermal_odometry_cli.dataset.windows import make_windows
-    from thermal_odometry_cli.evaluation.evaluate import predict
+    from thermal_odometry_cli.evaluation.estimators import predict
 
     model, scale = load_model(corr_run / CHECKPOINT_FILE)
     frames = load_frames(tiny_with_folds, acquisitions=list(r.test_acquisitions))

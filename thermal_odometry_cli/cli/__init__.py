@@ -12,6 +12,7 @@ from thermal_odometry_cli import __version__
 from thermal_odometry_cli.cli.common import TodoGroup, configure_logging
 from thermal_odometry_cli.cli.dataset import info, repair, validate
 from thermal_odometry_cli.cli.learn import baseline, demo, evaluate, split, sweep, train
+from thermal_odometry_cli.cli.live import export, live
 from thermal_odometry_cli.cli.release import release
 from thermal_odometry_cli.cli.rig import record, rig
 from thermal_odometry_cli.cli.simulate import simulate, view
@@ -58,6 +59,8 @@ cli.add_command(evaluate)
 cli.add_command(baseline)
 cli.add_command(demo)
 cli.add_command(sweep)
+cli.add_command(live)
+cli.add_command(export)
 cli.add_command(release)
 
 

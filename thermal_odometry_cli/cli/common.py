@@ -138,6 +138,19 @@ def data_option(f: F) -> F:
     )(f)
 
 
+def data_or_log_option(f: F) -> F:
+    """``--data DIR|FILE.parquet``: a dataset, or a capture or live log file."""
+    return click.option(
+        "--data",
+        "data",
+        type=click.Path(path_type=Path),
+        default=Path("data"),
+        show_default=True,
+        help="Dataset directory, or a capture or live log (FILE.parquet, or its "
+        "FILE.parquet.partial spool).",
+    )(f)
+
+
 def json_option(f: F) -> F:
     """``--json``: print one JSON object on stdout instead of text."""
     return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(

@@ -9,6 +9,7 @@ import click
 
 from thermal_odometry_cli.cli.common import (
     data_option,
+    data_or_log_option,
     echo_json,
     is_quiet,
     json_option,
@@ -41,7 +42,7 @@ def info(data: Path, as_json: bool) -> None:
 
 
 @click.command()
-@data_option
+@data_or_log_option
 @json_option
 @click.option(
     "--strict", is_flag=True, help="Treat warnings (leftover files, frame drops) as errors."
@@ -58,7 +59,9 @@ def validate(ctx: click.Context, data: Path, as_json: bool, strict: bool, quiet:
     sensor temperature (-40..85 degC), labels (NaN, speed range, segments that
     disagree on speed), acquisition ids and environments, and that the folds
     name only acquisitions that exist. Each problem is listed with where it
-    is. A folder that is not a dataset is an error (exit 1).
+    is. A folder that is not a dataset is an error (exit 1). A --data that is a
+    `.parquet` file is checked as a capture (`todo rig capture --out`) or a
+    live log (`todo live --log`).
 
     \b
     Examples:
@@ -66,8 +69,11 @@ def validate(ctx: click.Context, data: Path, as_json: bool, strict: bool, quiet:
       todo validate --data ./data --strict
       todo validate --json | jq .problems
     """
+    from thermal_odometry_cli.dataset.capture import capture_path
     from thermal_odometry_cli.dataset.validate import validate_dataset
 
+    if capture_path(data) is not None:
+        ctx.exit(_validate_capture(data, as_json))
     report = validate_dataset(data, show_progress=not is_quiet(ctx, quiet))
     ok = report.ok(strict)
     if as_json:
@@ -87,7 +93,7 @@ def validate(ctx: click.Context, data: Path, as_json: bool, strict: bool, quiet:
 
 
 @click.command()
-@data_option
+@data_or_log_option
 @json_option
 @quiet_option
 @click.pass_context
@@ -100,15 +106,20 @@ def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
     drops are removed: run `todo split` again. Like `mcap recover`, the exit
     status says what happened: 0 nothing lost, 3 frames were lost (it says how
     many), 1 it cannot repair (a folder that is not a dataset included; repair
-    then creates nothing there).
+    then creates nothing there). A --data that is a `.parquet` file (or its
+    `.parquet.partial` spool) is a capture or a live log: its complete parts are
+    joined into the file.
 
     \b
     Examples:
       todo repair
       todo repair --data ./data && todo validate --data ./data
     """
+    from thermal_odometry_cli.dataset.capture import capture_path
     from thermal_odometry_cli.dataset.repair import repair_dataset
 
+    if capture_path(data) is not None:
+        ctx.exit(_repair_capture(ctx, data, as_json, quiet))
     report = repair_dataset(data)
     if as_json:
         echo_json(
@@ -143,3 +154,51 @@ def repair(ctx: click.Context, data: Path, as_json: bool, quiet: bool) -> None:
         else:
             click.echo(f"nothing to repair in {data} ({what})")
     ctx.exit(report.exit_code)
+
+
+def _validate_capture(path: Path, as_json: bool) -> int:
+    """``todo validate --data FILE.parquet``: a capture or a live log; its exit status."""
+    from thermal_odometry_cli.dataset.capture import capture_path, check_capture, spool_dir
+
+    out = capture_path(path)
+    assert out is not None
+    problems = check_capture(out)
+    if not out.exists() and spool_dir(out).is_dir():
+        problems = [
+            f"{out} was interrupted: its frames are in {spool_dir(out)}; run "
+            f"`todo repair --data {shlex.quote(str(out))}` to finish it"
+        ]
+    if as_json:
+        echo_json({"data": str(out), "valid": not problems, "problems": problems})
+    elif problems:
+        for p in problems:
+            click.echo(p)
+        click.echo(f"invalid: {len(problems)} error(s) in {out}", err=True)
+    else:
+        click.echo(f"ok: {out} is valid")
+    return 0 if not problems else 1
+
+
+def _repair_capture(ctx: click.Context, path: Path, as_json: bool, quiet: bool) -> int:
+    """``todo repair --data FILE.parquet``: finish an interrupted capture or live log."""
+    from thermal_odometry_cli.dataset.capture import repair_capture
+
+    r = repair_capture(path)
+    code = 3 if r.lost_frames else 0
+    if as_json:
+        echo_json(
+            {
+                "data": str(r.path),
+                "frames": r.frames,
+                "lost_frames": r.lost_frames,
+                "actions": list(r.actions),
+            }
+        )
+        return code
+    if not is_quiet(ctx, quiet):
+        for line in r.actions:
+            click.echo(line)
+    lost = f"{r.lost_frames} frame(s) lost" if r.lost_frames else "nothing lost"
+    verb = "repaired" if r.actions else "nothing to repair in"
+    click.echo(f"{verb} {r.path} ({r.frames} frames): {lost}")
+    return code

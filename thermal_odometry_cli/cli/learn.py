@@ -458,7 +458,7 @@ def train(
     "--checkpoint",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="A checkpoint file.",
+    help="A checkpoint file, or an ONNX file from `todo export` (run by ONNX Runtime).",
 )
 @click.option(
     "--plots",
@@ -504,6 +504,7 @@ def evaluate(
       todo eval --fold all --nf 3 --nr 1
       todo eval --fold 2 --nf 5 --nr 2 --json
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
+      todo eval --fold 1 --checkpoint fold-1-int8.onnx   (`todo export`)
       todo eval --fold all --lens rectilinear --lens-k1 -0.07
     """
     from thermal_odometry_cli.evaluation.evaluate import (

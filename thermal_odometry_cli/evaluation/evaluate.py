@@ -12,9 +12,10 @@ from thermal_odometry_cli.dataset.reader import Frames, load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.split import Fold
 from thermal_odometry_cli.dataset.split import fold as get_fold
-from thermal_odometry_cli.dataset.windows import Normalisation, Windows, make_windows, track_speed
+from thermal_odometry_cli.dataset.windows import Windows, make_windows, track_speed
 from thermal_odometry_cli.evaluation.bound import window_bounds
 from thermal_odometry_cli.evaluation.calibration import ShiftCache
+from thermal_odometry_cli.evaluation.estimators import load_estimator
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
 from thermal_odometry_cli.evaluation.result import (
@@ -23,12 +24,7 @@ from thermal_odometry_cli.evaluation.result import (
     ModelResult,
     WithBaseline,
 )
-from thermal_odometry_cli.model.checkpoint import (
-    TrainingError,
-    fingerprint,
-    load_model,
-    read_run_info,
-)
+from thermal_odometry_cli.model.checkpoint import TrainingError, fingerprint
 
 HORIZONS_S = (1.0, 10.0, 60.0)
 CALIBRATED_MODEL = "phase-correlation-calibrated"
@@ -41,21 +37,6 @@ def _train_mean(data: Path, train: list[str], nf: int) -> float:
     from thermal_odometry_cli.dataset.windows import window_starts
 
     return float(np.mean(f.speed_dps[window_starts(f, nf)]))
-
-
-def predict(model: Any, scale: float, x: np.ndarray, batch: int = 1024) -> np.ndarray:
-    """Model predictions in deg/s for raw windows ``x`` (N, nf, H, W)."""
-    import torch
-
-    from thermal_odometry_cli.model.cnn import TARGET_SCALE
-
-    norm = Normalisation(scale)
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(x), batch):
-            xb = torch.from_numpy(norm.apply(x[i : i + batch]))
-            out.append(model(xb).numpy() * TARGET_SCALE)
-    return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
 def _all_windows(frames: Frames, nf: int, nr: int) -> Windows:
@@ -136,32 +117,36 @@ def _metrics(
     }
 
 
-def _check_run(checkpoint: Path, manifest: Manifest, test: list[str]) -> bool | None:
-    """Check a run against the data it is evaluated on (its run.json says what it saw).
+def _check_run(
+    source: Path,
+    trained_on: list[str] | None,
+    data_fingerprint: str | None,
+    manifest: Manifest,
+    test: list[str],
+) -> bool | None:
+    """Check a model against the data it is evaluated on (what its run.json, or its ONNX
+    metadata, says it was trained on).
 
-    Refuses a run trained on an acquisition this fold holds out. Returns whether
-    the data under the run's training acquisitions is the data it was trained on
-    (its fingerprint), and logs a warning when it is not; None for a bare
-    checkpoint, which has nothing to check against.
+    Refuses a model trained on an acquisition this fold holds out. Returns whether
+    the data under its training acquisitions is the data it was trained on (its
+    fingerprint), and logs a warning when it is not; None for a bare checkpoint,
+    which has nothing to check against.
     """
-    info = read_run_info(checkpoint.parent)
-    if info is None:
+    if trained_on is None:
         return None
-    seen = list(info.get("train_acquisitions", []))
-    leak = sorted(set(seen) & set(test))
+    leak = sorted(set(trained_on) & set(test))
     if leak:
         raise TrainingError(
-            f"{checkpoint.parent} was trained on {', '.join(leak)}, which this fold holds out; "
+            f"{source} was trained on {', '.join(leak)}, which this fold holds out; "
             "evaluate it on the fold it was trained for"
         )
-    same = info.get("data_fingerprint") == fingerprint(manifest, seen)
+    same = data_fingerprint == fingerprint(manifest, trained_on)
     if not same:
         log.warning(
-            "%s was trained on other data than this dataset (its data fingerprint differs: "
-            "trained on %s); these numbers do not describe this dataset's fold, unless you "
-            "meant to test it on new data",
-            checkpoint.parent,
-            info.get("data", "unknown data"),
+            "%s was trained on other data than this dataset (its data fingerprint differs); "
+            "these numbers do not describe this dataset's fold, unless you meant to test it "
+            "on new data",
+            source,
         )
     return same
 
@@ -169,34 +154,42 @@ def _check_run(checkpoint: Path, manifest: Manifest, test: list[str]) -> bool | 
 def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     """The metrics contract for a trained model on fold ``fold_k``'s test acquisition.
 
+    Args:
+        data: The dataset directory.
+        fold_k: The fold.
+        checkpoint: A checkpoint, or an ONNX file ``todo export`` wrote (run by ONNX
+            Runtime: :func:`~.estimators.load_estimator`).
+
     Raises:
         TrainingError: the checkpoint cannot be loaded, or its run trained on an
             acquisition this fold holds out.
+        ExportError: the ONNX file cannot be loaded.
         DatasetError: no folds, or no such fold.
     """
-    from thermal_odometry_cli.model.cnn import count_parameters
-    from thermal_odometry_cli.model.zoo import architecture_of, count_macs
-
-    model, scale = load_model(checkpoint)
-    nf, nr = model.nf, model.nr
+    est = load_estimator(checkpoint)
+    nf, nr = est.nf, est.nr
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k, data)
-    same_data = _check_run(checkpoint, manifest, list(f.test))
+    source = checkpoint.parent if checkpoint.suffix != ".onnx" else checkpoint
+    same_data = _check_run(
+        source, est.train_acquisitions, est.data_fingerprint, manifest, list(f.test)
+    )
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
-    w = make_windows(frames, nf, nr)
-    pred = predict(model, scale, w.x)
+    w = make_windows(frames, nf, est.input_nr)
+    pred = est.predict_windows(w.x)
     s = manifest.sensor
     bound = window_bounds(data, frames, w.start, nf)
-    fields = _metrics(data, manifest, f, nf, nr, count_parameters(model), "cnn", w.y, pred, bound)
-    allw = _all_windows(frames, nf, nr)
-    speeds = predict(model, scale, allw.x)
+    label = "cnn" if est.name in ("cnn", "corr") else est.name
+    fields = _metrics(data, manifest, f, nf, nr, est.params, label, w.y, pred, bound)
+    allw = _all_windows(frames, nf, est.input_nr)
+    speeds = est.predict_windows(allw.x)
     return ModelResult(
         **fields,
         heading_rmse_deg=_heading(frames, nf, allw.start, speeds, s.fps),
         every_frame=_every_frame(frames, nf, allw, speeds, w.start, s.fps),
         trained_on_this_data=same_data,
-        architecture=architecture_of(model),
-        macs=count_macs(model),
+        architecture=est.architecture,
+        macs=est.macs,
     )
 
 

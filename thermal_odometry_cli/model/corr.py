@@ -82,6 +82,10 @@ class MotionCorrNet(nn.Module):
 
     masks: torch.Tensor
     lags: torch.Tensor
+    dft_cos: torch.Tensor
+    dft_sin: torch.Tensor
+    idft_cos: torch.Tensor
+    idft_sin: torch.Tensor
 
     def __init__(
         self,
@@ -120,6 +124,11 @@ class MotionCorrNet(nn.Module):
         self.spectral_gain = nn.Parameter(torch.ones(self.n_fft // 2 + 1))
         self.log_sharpness = nn.Parameter(torch.tensor(math.log(10.0)))
         self.whitening = nn.Parameter(torch.tensor(0.0))  # sigmoid: half-way to phase correlation
+        self.real_arithmetic = False  # True: surfaces without complex tensors (for export)
+        for name, mat in zip(
+            ("dft_cos", "dft_sin", "idft_cos", "idft_sin"), self._dft_matrices(), strict=True
+        ):
+            self.register_buffer(name, torch.from_numpy(mat.astype(np.float32)), persistent=False)
         self.n_shifts = 3 * (2 * self.max_shift + 1)
         self.n_regions = self.n_masks * self.row_bands
         self.n_inputs = (nf - 1) * self.n_regions * self.n_shifts
@@ -134,6 +143,8 @@ class MotionCorrNet(nn.Module):
     def surfaces(self, x: torch.Tensor) -> torch.Tensor:
         """(B, nf, H, W) -> (B, nf - 1, masks, row bands, 3, S): each region's whitened
         correlation against vertical offset (-1, 0, 1) and horizontal shift."""
+        if self.real_arithmetic:
+            return self._real_surfaces(x)
         x = x.float()
         spec = torch.fft.rfft(x[:, 1:], n=self.n_fft)  # (B, P, H, K): each pair's later frame
         masked = torch.fft.rfft(x[:, :-1, None] * self.masks, n=self.n_fft)  # (B, P, M, H, K)
@@ -158,6 +169,54 @@ class MotionCorrNet(nn.Module):
         corr = torch.fft.irfft(white, n=self.n_fft)
         out: torch.Tensor = corr[..., self.lags]
         return out  # (B, P, masks, row bands, 3, S)
+
+    def _real_surfaces(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`surfaces` in real arithmetic: the FFTs as products with the DFT's cosine
+        and sine matrices, each complex product as four real ones. The same numbers (to
+        float32 rounding), in operations that ONNX and its runtimes have (no complex
+        tensors, no FFT): the form :mod:`thermal_odometry_cli.export` exports."""
+        x = x.float()
+        cos, sin, icos, isin = self.dft_cos, self.dft_sin, self.idft_cos, self.idft_sin
+        later = functional.pad(x[:, 1:], (0, 0, 1, 1))  # rows -1 and H are zero
+        lre, lim = later @ cos, later @ sin  # (B, P, H + 2, K)
+        masked = x[:, :-1, None] * self.masks  # (B, P, M, H, W)
+        mre, mim = masked @ cos, masked @ sin  # (B, P, M, H, K)
+        b, p, m, h, k = mre.shape
+        r = self.row_bands
+
+        def lhs(t: torch.Tensor) -> torch.Tensor:
+            return t.reshape(b, p, m, r, h // r, k).permute(0, 1, 5, 3, 2, 4)  # B P K R M h
+
+        def rhs(t: torch.Tensor) -> torch.Tensor:
+            rows = torch.stack([t[:, :, 1 + dy : 1 + dy + h] for dy in (-1, 0, 1)], -1)
+            return rows.reshape(b, p, r, h // r, k, 3).permute(0, 1, 4, 2, 3, 5)  # B P K R h 3
+
+        a, bi, c, d = lhs(mre), lhs(mim), rhs(lre), rhs(lim)
+        # (a + i b)(c - i d) = (ac + bd) + i(bc - ad), summed over the band's rows
+        re = (a @ c + bi @ d).permute(0, 1, 4, 3, 5, 2)  # (B, P, masks, row bands, 3, K)
+        im = (bi @ c - a @ d).permute(0, 1, 4, 3, 5, 2)
+        power = re * re + im * im
+        mag = torch.sqrt(power)
+        floor = WHITEN_EPS * mag.mean(-1, keepdim=True) + 1e-12
+        gain = (mag + floor) ** -torch.sigmoid(self.whitening) * self.spectral_gain
+        energy = (power * gain * gain).sum((-1, -2), keepdim=True)
+        norm = gain / torch.sqrt(energy / self.n_fft + 1e-12)
+        out: torch.Tensor = (re * norm) @ icos + (im * norm) @ isin
+        return out  # (B, P, masks, row bands, 3, S)
+
+    def _dft_matrices(self) -> tuple[np.ndarray, ...]:
+        """The real FFT of a row zero-padded to ``n_fft`` as (W, K) cosine and sine
+        matrices, and the inverse real FFT at the read shifts as (K, S) matrices (the
+        bins between 0 and Nyquist counted twice, their imaginary parts ignored at 0
+        and Nyquist, as ``torch.fft.irfft`` does)."""
+        n, k = self.n_fft, self.n_fft // 2 + 1
+        t = np.arange(self.w)[:, None] * np.arange(k)[None, :]
+        angle = 2 * np.pi * t / n
+        lag = np.arange(-self.max_shift, self.max_shift + 1) % n
+        inv = 2 * np.pi * np.arange(k)[:, None] * lag[None, :] / n
+        weight = np.full((k, 1), 2.0)
+        weight[0] = weight[-1] = 1.0
+        return np.cos(angle), -np.sin(angle), weight * np.cos(inv) / n, -weight * np.sin(inv) / n
 
     def mirror_surfaces(self, c: torch.Tensor) -> torch.Tensor:
         """The surfaces of the mirrored window, from the window's own: shifts negated,

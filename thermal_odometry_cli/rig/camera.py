@@ -126,11 +126,15 @@ class Frame:
         pixels: (24, 32) int16 centi-degC, top-left origin (mirroring undone).
         ta: Sensor temperature, centi-degC.
         host_ns: Host clock (``time.time_ns``) when its last byte arrived, if known.
+        skipped_before: Bytes the parser threw away between the previous valid frame
+            and this one (0: it followed it directly; a whole frame's worth or more:
+            frames were lost between them).
     """
 
     pixels: np.ndarray
     ta: int
     host_ns: int = 0
+    skipped_before: int = 0
 
 
 class FrameParser:
@@ -152,6 +156,7 @@ class FrameParser:
     def __init__(self) -> None:
         self._buf = bytearray()
         self.stats = ParserStats()
+        self._skipped_since_frame = 0
 
     def feed(self, data: bytes, host_ns: int = 0) -> list[Frame]:
         """Add bytes; return the frames they complete (stamped with ``host_ns``)."""
@@ -179,12 +184,14 @@ class FrameParser:
             pixels, ta = decode_frames(frame)
             del buf[:FRAME_BYTES]
             self.stats.frames += 1
-            out.append(Frame(pixels[0], int(ta[0]), host_ns))
+            out.append(Frame(pixels[0], int(ta[0]), host_ns, self._skipped_since_frame))
+            self._skipped_since_frame = 0
 
     def _skip(self, n: int) -> None:
         del self._buf[:n]
         self.stats.resyncs += 1
         self.stats.skipped_bytes += n
+        self._skipped_since_frame += n
 
     @property
     def buffered(self) -> int:

@@ -16,6 +16,7 @@ import contextlib
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -218,8 +219,20 @@ def _remaining_speeds(
     return tuple(v for v in speeds if not (round(v, 1) in done and round(-v, 1) in done))
 
 
-def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult:
+def record(
+    config: RecordConfig,
+    *,
+    show_progress: bool = False,
+    observer: Callable[[FrameBatch], None] | None = None,
+) -> RecordResult:
     """Record one acquisition (or continue one with ``resume``).
+
+    Args:
+        config: What to record.
+        show_progress: A bar over the plan's speed steps.
+        observer: Called with every batch of frames as it is appended to the
+            acquisition (numbered and labelled, in frame order): how ``todo live``
+            estimates while it records.
 
     Raises:
         CameraError, ServoError: a device cannot be opened or stops working.
@@ -289,7 +302,7 @@ def record(config: RecordConfig, *, show_progress: bool = False) -> RecordResult
             )
             with writer:
                 try:
-                    return _run(config, plan, camera, servo, writer, bar, fps)
+                    return _run(config, plan, camera, servo, writer, bar, fps, observer)
                 except BaseException:
                     # The servo first, then the files (the writer closes on the way out).
                     with contextlib.suppress(ServoError):
@@ -355,6 +368,7 @@ def _run(
     writer: AcquisitionWriter,
     bar: Any,
     fps: float,
+    observer: Callable[[FrameBatch], None] | None = None,
 ) -> RecordResult:
     """Run the plan and record its frames until it ends (or ``frames`` are numbered)."""
     lat = config.latency
@@ -424,6 +438,7 @@ def _run(
                     host_at_run=host_at_run or 0,
                     first_index=base_index,
                     first_segment=seg_base,
+                    observer=observer,
                 )
         writer.poll()
         _show_rate(bar, writer, camera, time.monotonic() - started)
@@ -455,6 +470,7 @@ def _append(
     host_at_run: int,
     first_index: int,
     first_segment: int,
+    observer: Callable[[FrameBatch], None] | None = None,
 ) -> None:
     """Label numbered frames from the status lines and append them to the writer.
 
@@ -467,22 +483,23 @@ def _append(
     period = numbering.period
     idx = np.array([p[0] for p in ready])
     labels = label_frames(status, numbering.exposure_start(idx) - numbering.run_s, period, lat)
-    writer.append(
-        FrameBatch(
-            pixels=np.stack([p[2] for p in ready]),
-            # The arrival on the rig clock from the index, free of the host's read jitter.
-            timestamp_ns=host_at_run
-            + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
-            sensor_temp=np.array([p[3] for p in ready]),
-            speed_dps=labels.speed_dps,
-            angle_deg=labels.angle_deg,
-            segment_id=np.where(
-                labels.segment_id >= 0, labels.segment_id + first_segment, -1
-            ).astype(np.int32),
-            frame_index=first_index + idx,
-        )
+    batch = FrameBatch(
+        pixels=np.stack([p[2] for p in ready]),
+        # The arrival on the rig clock from the index, free of the host's read jitter.
+        timestamp_ns=host_at_run
+        + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
+        sensor_temp=np.array([p[3] for p in ready]),
+        speed_dps=labels.speed_dps,
+        angle_deg=labels.angle_deg,
+        segment_id=np.where(labels.segment_id >= 0, labels.segment_id + first_segment, -1).astype(
+            np.int32
+        ),
+        frame_index=first_index + idx,
     )
+    writer.append(batch)
     numbering.last_index = int(idx[-1])
+    if observer is not None:
+        observer(batch)
 
 
 def _servo_silent(
