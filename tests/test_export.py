@@ -91,7 +91,8 @@ def test_the_file_says_what_it_takes_and_where_it_came_from(exported: Path) -> N
     meta = m.metadata
     assert (m.nf, m.nr) == (3, 1)
     assert meta["precision"] == "fp32" and meta["model"] == "paper"
-    assert json.loads(meta["fov_deg"]) == [55.0, 35.0] and meta["reading_pattern"] == "chess"
+    assert json.loads(meta["fov_deg"]) == [55.0, 35.0] and meta["lens"] == "BAB"
+    assert meta["reading_pattern"] == "chess" and meta["fps"] == "8.0"
     assert meta["software"].startswith("thermal-odometry-cli ")
     assert len(meta["data_fingerprint"]) == 64
     assert "garden-01" not in m.train_acquisitions and "garden-02" in m.train_acquisitions

@@ -225,3 +225,53 @@ def test_a_ray_cluster_that_cannot_be_joined_is_a_clear_error(
     with pytest.raises(SweepError, match=r"cannot start or join Ray \(auto\)"):
         run_sweep(config)
     assert not any(tmp_path.iterdir())
+
+
+def test_sweep_edge_adds_int8_and_latency_and_plots_compute_against_precision(
+    tiny_run: Path, tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    pytest.importorskip("onnxruntime")
+    from thermal_odometry_cli.sweep import SweepRow, edge_columns
+
+    runs = tiny_run.parents[1]  # RUNS/nf3-nr1/fold-1
+    cnn = evaluate_model(tiny_with_folds, 1, tiny_run / CHECKPOINT_FILE)
+    row = SweepRow(
+        nf=3,
+        nr=1,
+        fold=1,
+        params=cnn.params,
+        n_windows=cnn.n_windows,
+        mse=cnn.mse,
+        rmse=cnn.rmse,
+        mse_normalized=cnn.mse_normalized,
+        # the baseline's columns as collect_results fills them (values given here)
+        baseline_mse=4.0,
+        baseline_rmse=2.0,
+        baseline_mse_normalized=1e-4,
+        baseline_calibrated_mse=2.25,
+        baseline_calibrated_rmse=1.5,
+        baseline_calibrated_mse_normalized=5e-5,
+        baseline_gain=1.01,
+        baseline_offset_positive=0.0,
+        baseline_offset_negative=0.0,
+        baseline_calibration_windows=100,
+        macs=cnn.macs,
+    )
+    (edged,) = edge_columns(tiny_with_folds, runs, [row], repeats=20)
+    assert edged.rmse_int8 == pytest.approx(cnn.rmse, abs=5.0)  # int8's tolerance (test_export)
+    for ms in (
+        edged.latency_ms_torch,
+        edged.latency_ms_onnx_fp32,
+        edged.latency_ms_onnx_int8,
+        edged.latency_ms_baseline,
+    ):
+        assert ms is not None and 0 < ms < 125  # inside the frame period
+    written = write_results([edged], tmp_path / "sweep")
+    assert tmp_path / "sweep" / "precision-vs-compute.png" in written
+    md = (tmp_path / "sweep" / "results.md").read_text()
+    assert "| model | Nf | Nr | params | MACs | torch ms | ONNX fp32 ms | ONNX int8 ms " in md
+    assert f"| paper | 3 | 1 | 381,393 | 1,184,720 | {edged.latency_ms_torch:.2f} |" in md
+    assert "| phase correlation, calibrated | 3 | 1 | 0 | - |" in md
+    with open(tmp_path / "sweep" / "results.csv") as f:
+        got = next(csv.DictReader(f))
+    assert float(got["rmse_int8"]) == pytest.approx(edged.rmse_int8)

@@ -27,7 +27,7 @@ import statistics
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -114,6 +114,7 @@ class SweepConfig:
     address: str | None = None  # Ray: None starts a local instance (or uses RAY_ADDRESS)
     lens: tuple[str, float, float] = ("equal-angle", 0.0, 0.0)  # the calibrated baseline's
     model: str = "paper"  # todo train --model; another model's runs live under RUNS/MODEL
+    edge: bool = False  # compute against precision: latencies and int8 (the `export` extra)
 
     @property
     def model_runs(self) -> Path:
@@ -347,10 +348,101 @@ class SweepRow:
     baseline_calibration_windows: int
     model: str = "paper"
     macs: int = 0  # the model's multiply-accumulates per estimate
+    # `todo sweep --edge` (:func:`edge_columns`): the run exported to int8 and evaluated,
+    # and the configuration's batch-1 latencies on this CPU, one thread (ms, median)
+    rmse_int8: float | None = None
+    latency_ms_torch: float | None = None
+    latency_ms_onnx_fp32: float | None = None
+    latency_ms_onnx_int8: float | None = None
+    latency_ms_baseline: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The row, its keys the columns of ``results.csv``, in order."""
         return asdict(self)
+
+
+EDGE_REPEATS = 200
+
+
+def batch1_latency_ms(estimator: Any, repeats: int = EDGE_REPEATS) -> float:
+    """The median time of one estimate of one full-resolution window (ms), on one torch
+    thread, after a warm-up (:class:`~.evaluation.estimators.Estimator`)."""
+    import numpy as np
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        x = (20 + 2 * np.random.default_rng(0).standard_normal((1, estimator.nf, 24, 32))).astype(
+            np.float32
+        )
+        for _ in range(10):
+            estimator(x)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            estimator(x)
+            times.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(threads)
+    return statistics.median(times) * 1e3
+
+
+def edge_columns(
+    data: Path, runs: Path, rows: list[SweepRow], *, repeats: int = EDGE_REPEATS
+) -> list[SweepRow]:
+    """``rows`` with what ``todo sweep --edge`` adds: every run exported to int8
+    (``todo export --int8``, calibrated on its own training windows) and evaluated on
+    its fold (``rmse_int8``), and each configuration's batch-1 latency in torch, ONNX
+    Runtime fp32 and int8 (one of its runs: the latency does not depend on the
+    weights), and the baseline's on the same windows.
+
+    Raises:
+        ExportError: onnx or onnxruntime are not installed (the ``export`` extra).
+    """
+    import tempfile
+
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.evaluation.estimators import baseline_estimator, load_estimator
+    from thermal_odometry_cli.model.onnx import ExportConfig, export_onnx, require_module
+
+    require_module("onnx")
+    require_module("onnxruntime")
+    s = Manifest.read(data).sensor
+    latency: dict[tuple[str, int, int], tuple[float, float, float]] = {}
+    baseline: dict[int, float] = {}
+    out = []
+    with tempfile.TemporaryDirectory(prefix="todo-sweep-edge-") as tmp:
+        for r in rows:
+            run = run_dir(runs, r.nf, r.nr, r.fold, r.model)
+            int8 = Path(tmp) / f"{r.model}-nf{r.nf}-nr{r.nr}-fold-{r.fold}-int8.onnx"
+            export_onnx(ExportConfig(run=run, out=int8, data=data, int8=True))
+            rmse_int8 = evaluate_model(data, r.fold, int8).rmse
+            key = (r.model, r.nf, r.nr)
+            if key not in latency:
+                fp32 = int8.with_name(int8.name.replace("-int8", "-fp32"))
+                export_onnx(ExportConfig(run=run, out=fp32, data=data))
+                latency[key] = (
+                    batch1_latency_ms(load_estimator(run), repeats),
+                    batch1_latency_ms(load_estimator(fp32, threads=1), repeats),
+                    batch1_latency_ms(load_estimator(int8, threads=1), repeats),
+                )
+            n = max(r.nf, 2)
+            if n not in baseline:
+                est = baseline_estimator(n, s.fov_deg[0], s.fps, s.reading_pattern == "chess")
+                baseline[n] = batch1_latency_ms(est, max(repeats // 10, 5))
+            t, f, q = latency[key]
+            out.append(
+                replace(
+                    r,
+                    rmse_int8=rmse_int8,
+                    latency_ms_torch=t,
+                    latency_ms_onnx_fp32=f,
+                    latency_ms_onnx_int8=q,
+                    latency_ms_baseline=baseline[n],
+                )
+            )
+    return out
 
 
 def collect_results(
@@ -481,9 +573,101 @@ def write_results(
             f"{r['baseline_calibrated_rmse']:.2f} | {r['baseline_gain']:.4f} |"
             for r in rows
         ]
+    plots = _box_plots(rows, out)
+    if any(r["latency_ms_onnx_int8"] is not None for r in rows):
+        lines += _compute_table(rows, configs)
+        plots.append(_compute_plot(rows, configs, out))
     md_path = out / "results.md"
     md_path.write_text("\n".join(lines) + "\n")
-    return [csv_path, md_path, *_box_plots(rows, out)]
+    return [csv_path, md_path, *plots]
+
+
+def _compute_table(rows: list[dict[str, Any]], configs: list[tuple[int, int]]) -> list[str]:
+    """``results.md``'s compute against precision (``todo sweep --edge``): per
+    configuration, its cost and its median RMSE in fp32 and int8, the baseline last."""
+    lines = [
+        "",
+        "Compute against precision (batch-1 latency per estimate on this CPU, one thread, "
+        "median ms; RMSE medians over folds, deg/s):",
+        "",
+        "| model | Nf | Nr | params | MACs | torch ms | ONNX fp32 ms | ONNX int8 ms "
+        "| RMSE median | int8 RMSE median |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for nf, nr in configs:
+        sel = [r for r in rows if (r["nf"], r["nr"]) == (nf, nr)]
+        r0 = sel[0]
+        lines.append(
+            f"| {r0['model']} | {nf} | {nr} | {r0['params']:,} | {r0['macs']:,} | "
+            f"{r0['latency_ms_torch']:.2f} | {r0['latency_ms_onnx_fp32']:.2f} | "
+            f"{r0['latency_ms_onnx_int8']:.2f} | "
+            f"{statistics.median(r['rmse'] for r in sel):.2f} | "
+            f"{statistics.median(r['rmse_int8'] for r in sel):.2f} |"
+        )
+    for n in sorted({max(nf, 2) for nf, _ in configs}):
+        sel = [r for r in rows if max(r["nf"], 2) == n]
+        lines.append(
+            f"| phase correlation, calibrated | {n} | 1 | 0 | - | "
+            f"{sel[0]['latency_ms_baseline']:.2f} (numpy) | - | - | "
+            f"{statistics.median(r['baseline_calibrated_rmse'] for r in sel):.2f} | - |"
+        )
+    return lines
+
+
+def _compute_plot(rows: list[dict[str, Any]], configs: list[tuple[int, int]], out: Path) -> Path:
+    """``precision-vs-compute.png``: median RMSE against MACs per estimate (a point per
+    configuration, fp32 and int8) and against the batch-1 latency, the calibrated
+    baseline's latency and error marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    for nf, nr in configs:
+        sel = [r for r in rows if (r["nf"], r["nr"]) == (nf, nr)]
+        macs = sel[0]["macs"]
+        fp32 = statistics.median(r["rmse"] for r in sel)
+        int8 = statistics.median(r["rmse_int8"] for r in sel)
+        label = f"Nf{nf} Nr{nr}"
+        left.scatter([macs], [fp32], color="C0")
+        left.scatter([macs], [int8], facecolors="none", edgecolors="C1")
+        left.annotate(label, (macs, fp32), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        right.scatter([sel[0]["latency_ms_onnx_fp32"]], [fp32], color="C0")
+        right.scatter([sel[0]["latency_ms_onnx_int8"]], [int8], facecolors="none", edgecolors="C1")
+        right.annotate(
+            label,
+            (sel[0]["latency_ms_onnx_fp32"], fp32),
+            fontsize=7,
+            xytext=(3, 3),
+            textcoords="offset points",
+        )
+    base = statistics.median(r["baseline_calibrated_rmse"] for r in rows)
+    left.axhline(base, color="C2", linestyle="--", label="calibrated baseline")
+    right.scatter(
+        [statistics.median(r["latency_ms_baseline"] for r in rows)],
+        [base],
+        marker="*",
+        s=150,
+        color="C2",
+        label="calibrated baseline (numpy)",
+    )
+    left.scatter([], [], color="C0", label="model, fp32")
+    left.scatter([], [], facecolors="none", edgecolors="C1", label="model, int8 (ONNX)")
+    left.set_xscale("log")
+    left.set_xlabel("multiply-accumulates per estimate")
+    right.set_xscale("log")
+    right.set_xlabel("batch-1 latency per estimate, one thread (ms, ONNX Runtime)")
+    for ax in (left, right):
+        ax.set_ylabel("median RMSE over folds (deg/s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Compute against precision (simulated data)")
+    fig.tight_layout()
+    path = out / "precision-vs-compute.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _environment_table(
@@ -590,6 +774,8 @@ def run_and_evaluate(
     t0 = time.perf_counter()
     grid = run_sweep(config, show_progress=show_progress, on_run=on_run, on_estimate=on_estimate)
     rows = collect_results(config.data, config.runs, grid, DeclaredLens(*config.lens), config.model)
+    if config.edge:
+        rows = edge_columns(config.data, config.runs, rows)
     held_out = {f.fold: f.test for f in read_folds(Manifest.read(config.data), config.data)}
     written = write_results(rows, config.model_runs / "sweep", held_out)
     return SweepReport(grid, rows, written, time.perf_counter() - t0)

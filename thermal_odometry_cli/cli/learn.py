@@ -693,6 +693,13 @@ def demo(ctx: click.Context, data: Path, runs: Path, epochs: int, quiet: bool) -
     help="Ray cluster to join (e.g. ray://head:10001 or auto); default: RAY_ADDRESS, "
     "else a local Ray instance.",
 )
+@click.option(
+    "--edge",
+    is_flag=True,
+    help="Compute against precision: export every run to int8 and evaluate it, time each "
+    "configuration in torch, ONNX Runtime fp32 and int8 and the baseline; a table in "
+    "results.md and precision-vs-compute.png (the `export` extra).",
+)
 @baseline_lens_options
 @data_option
 @runs_option
@@ -713,6 +720,7 @@ def sweep(
     precision: str,
     backend: str,
     address: str | None,
+    edge: bool,
     lens: str,
     lens_k1: float,
     lens_k2: float,
@@ -735,12 +743,16 @@ def sweep(
     the paper preset (144 trainings), and results.md then also has a table
     per held-out environment. --model corr sweeps the motion-aware model
     instead; its runs and results go under RUNS/corr/ (results.csv has
-    each run's model and multiply-accumulates per estimate).
+    each run's model and multiply-accumulates per estimate). --edge adds
+    compute against precision: each run exported to int8 and evaluated, each
+    configuration's batch-1 latency in torch, ONNX Runtime fp32 and int8 beside
+    the baseline's, a table in results.md and precision-vs-compute.png.
 
     \b
     Examples:
       todo sweep
       todo sweep --model corr --augment
+      todo sweep --nf 2-4 --nr 1 --edge
       todo sweep --nf 2-4 --nr 1 --folds 1,2 --epochs 10 --jobs 2
       todo sweep --backend ray --address auto --data /shared/paper --runs /shared/runs
     """
@@ -763,6 +775,7 @@ def sweep(
         backend=backend,
         address=address,
         lens=(lens, lens_k1, lens_k2),
+        edge=edge,
     )
     show = not is_quiet(ctx, quiet)
 

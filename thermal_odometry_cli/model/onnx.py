@@ -13,8 +13,8 @@ acquisitions (so ``todo eval`` refuses a fold the model was trained on).
 
 ``--int8`` quantises the learned layers and what runs between them (``Conv``,
 ``Relu``, ``MaxPool``, ``Gemm``) with ONNX Runtime's static quantisation (QDQ,
-int8 weights per channel, int8 activations, MinMax ranges) calibrated on windows
-of the run's own training acquisitions only. Three things stay float32: the
+int8 weights per channel, int8 activations, ranges at the 99.999th percentile)
+calibrated on windows of the run's own training acquisitions only. Three things stay float32: the
 normalisation; the first convolution, whose input is the frames themselves (a
 thermal scene spans -35 to 140 degC where its texture, what motion is measured
 from, is a few tenths of a degree: 8 bits over that range leave about three
@@ -56,7 +56,7 @@ class ExportError(ThermalOdometryError):
     """A model that cannot be exported, quantised or loaded as ONNX."""
 
 
-def _require(module: str) -> Any:
+def require_module(module: str) -> Any:
     """Import ``module`` or fail with what to install."""
     import importlib
 
@@ -160,7 +160,7 @@ def export_onnx(config: ExportConfig) -> ExportResult:
     import torch
 
     from thermal_odometry_cli.dataset.files import atomic_write
-    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.schema import LENSES_DEG, Manifest
     from thermal_odometry_cli.model.checkpoint import (
         CHECKPOINT_FILE,
         TrainingError,
@@ -173,9 +173,9 @@ def export_onnx(config: ExportConfig) -> ExportResult:
     out = Path(config.out)
     if out.exists():
         raise ExportError(f"{out} exists already, not overwriting; remove it or pass another --out")
-    onnx = _require("onnx")
+    onnx = require_module("onnx")
     if config.int8:
-        _require("onnxruntime")
+        require_module("onnxruntime")
     model, scale = load_model(Path(config.run) / CHECKPOINT_FILE)
     info = read_run_info(Path(config.run)) or {}
     manifest = Manifest.read(config.data)
@@ -195,6 +195,9 @@ def export_onnx(config: ExportConfig) -> ExportResult:
         "arch": json.dumps(info.get("arch") or {"name": "paper"}),
         "input": f"(batch, {nf}, 24, 32) float32 degC, raw frames at full resolution",
         "output": "(batch,) float32 speed in deg/s, positive counter-clockwise from above",
+        "lens": next(
+            (name for name, fov in LENSES_DEG.items() if tuple(fov) == tuple(s.fov_deg)), "other"
+        ),
         "fov_deg": json.dumps(list(s.fov_deg)),
         "fps": str(s.fps),
         "reading_pattern": s.reading_pattern,
@@ -323,7 +326,8 @@ def _quantise(fp32: Path, out: Path, windows: np.ndarray, exclude: list[str]) ->
             per_channel=True,
             activation_type=q.QuantType.QInt8,
             weight_type=q.QuantType.QInt8,
-            calibrate_method=q.CalibrationMethod.MinMax,
+            # the 99.999th percentile: a hot spot in a window does not set the range
+            calibrate_method=q.CalibrationMethod.Percentile,
         )
 
 
@@ -350,7 +354,7 @@ class OnnxModel:
         Raises:
             ExportError: missing, not ONNX, not exported by todo, or onnxruntime missing.
         """
-        ort = _require("onnxruntime")
+        ort = require_module("onnxruntime")
         path = Path(path)
         if not path.is_file():
             raise ExportError(f"no ONNX file at {path}")
