@@ -512,6 +512,9 @@ def test_the_sweep_reports_the_calibrated_baseline_beside_the_raw_one(tmp_path: 
         "baseline_calibrated_mse", "baseline_calibrated_rmse",
         "baseline_calibrated_mse_normalized", "baseline_gain", "baseline_offset_positive",
         "baseline_offset_negative", "baseline_calibration_windows", "model", "macs",
+        # `todo sweep --edge`'s columns, empty without it (docs/sweep.md)
+        "rmse_int8", "latency_ms_torch", "latency_ms_onnx_fp32", "latency_ms_onnx_int8",
+        "latency_ms_baseline",
     ]  # fmt: skip
     md = written[1].read_text().splitlines()
     assert md[0].endswith("| baseline RMSE median | calibrated baseline RMSE median |")
