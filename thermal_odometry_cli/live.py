@@ -540,13 +540,13 @@ def _camera_alone(
     pending: list[tuple[Any, ...]],
 ) -> None:
     """Frames from the camera alone, numbered by arrival, until ``frames`` or Ctrl-C."""
-    from thermal_odometry_cli.rig.camera import AUTO_MODE, CameraError, GYCamera, refresh_command
+    from thermal_odometry_cli.rig.camera import CameraError
+    from thermal_odometry_cli.rig.sources import camera_for
 
-    camera = GYCamera(config.camera, config.baud)
+    camera = camera_for(config.camera, config.baud, refresh_hz=2 * config.fps)
     camera.open()
     try:
-        camera.send(refresh_command(config.fps))
-        camera.send(AUTO_MODE)
+        camera.configure(config.fps)
         numbering = StreamNumbering()
         nan = float("nan")
         lost = 0
@@ -562,7 +562,9 @@ def _camera_alone(
             for f in frames:
                 if config.frames is not None and odo.frames >= config.frames:
                     break
-                est = odo.push(numbering.number(f.skipped_before, lost), f.host_ns, f.pixels)
+                est = odo.push(
+                    numbering.number(f.skipped_before, lost + f.lost_before), f.host_ns, f.pixels
+                )
                 lost = 0
                 keep(est, f.pixels, f.ta, (nan, nan, -1))
             _flush(writer, pending)

@@ -106,9 +106,10 @@ def capture(
       todo rig capture --camera /dev/ttyUSB0 --out still.parquet --json
     """
     from thermal_odometry_cli.dataset.capture import CaptureWriter
-    from thermal_odometry_cli.rig.camera import CameraError, GYCamera
+    from thermal_odometry_cli.rig.camera import CameraError
     from thermal_odometry_cli.rig.capture import CaptureConfig, CaptureReport
     from thermal_odometry_cli.rig.capture import capture as run_capture
+    from thermal_odometry_cli.rig.sources import camera_for
 
     # Read here, not as the config's default, so that tests can shorten it.
     config = CaptureConfig(frames=frames, stall_timeout_s=CAPTURE_TIMEOUT_S)
@@ -119,7 +120,8 @@ def capture(
         with contextlib.ExitStack() as stack:
             if writer is not None:
                 stack.enter_context(writer)
-            cam = stack.enter_context(GYCamera(camera_port, baud))
+            cam = camera_for(camera_port, baud)
+            stack.enter_context(cam)
             report = run_capture(cam, config, writer)
     except KeyboardInterrupt:  # while opening or closing: the capture itself reports it
         _interrupted(ctx, writer, report.frames if report is not None else 0)
@@ -179,12 +181,94 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
         echo_json(r.to_dict())
     else:
         click.echo(
-            f"camera: {r.camera}, GY-MCU90640 at {r.baud} baud, one frame: "
+            f"camera: {r.camera}, "
+            + (f"GY-MCU90640 at {r.baud} baud" if r.baud else "MLX90640 on I2C")
+            + ", one frame: "
             f"mean {round(r.mean_c, 2)} degC, Ta {r.ta_c:g} degC"
         )
         click.echo(
             f"servo:  {r.servo}, todo servo firmware {r.firmware} "
             f"(protocol {r.protocol}), moved {r.moved_deg:.1f} deg and back"
+        )
+
+
+@rig.command()
+@click.option(
+    "--eeprom",
+    "eeprom_file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    required=True,
+    help="The sensor's 832 EEPROM words (decimal, separated by commas, spaces or newlines).",
+)
+@click.option(
+    "--frames",
+    "frames_file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    required=True,
+    help="One or more raw frames of 834 words each: 768 pixels, 64 auxiliary words, the "
+    "control register, the subpage number.",
+)
+@click.option(
+    "--emissivity",
+    type=FiniteFloat(min=0.01, max=1.0),
+    default=1.0,
+    show_default=True,
+    help="The scene's emissivity.",
+)
+@click.option(
+    "--tr",
+    type=FiniteFloat(min=-40.0, max=300.0),
+    default=None,
+    help="Reflected temperature, degC [default: Ta - 8, the vendor's choice in open air].",
+)
+@json_option
+def decode(
+    eeprom_file: Path, frames_file: Path, emissivity: float, tr: float | None, as_json: bool
+) -> None:
+    """Compute Ta, Vdd and the 24x32 To of raw MLX90640 frames, offline.
+
+    The Melexis calibration pipeline (docs/i2c.md) on words read off a bare
+    sensor: for recomputing a recording's temperatures from its raw words, or
+    for checking another sensor by hand. --json prints, per frame, `subpage`,
+    `ta`, `vdd` and `to` (24 rows of 32, null for the other subpage's pixels).
+
+    \b
+    Examples:
+      todo rig decode --eeprom eeprom.txt --frames frames.txt
+      todo rig decode --eeprom eeprom.txt --frames frames.txt --emissivity 0.95 --json
+    """
+    import numpy as np
+
+    from thermal_odometry_cli.rig import melexis
+
+    cal = melexis.extract_parameters(melexis.load_words(eeprom_file, "EEPROM"))
+    words = melexis.load_words(frames_file, "frames")
+    if words.size == 0 or words.size % melexis.FRAME_WORDS:
+        raise click.UsageError(
+            f"{frames_file} holds {words.size} words: raw frames are {melexis.FRAME_WORDS} "
+            "words each"
+        )
+    frames = words.reshape(-1, melexis.FRAME_WORDS)
+    decoded = [melexis.object_temperature(f, cal, emissivity, tr) for f in frames]
+    if as_json:
+        echo_json(
+            [
+                {
+                    "subpage": d.subpage,
+                    "ta": round(d.ta, 4),
+                    "vdd": round(d.vdd, 5),
+                    "to": [[None if v != v else round(float(v), 3) for v in r] for r in d.to],
+                }
+                for d in decoded
+            ]
+        )
+        return
+    for i, d in enumerate(decoded):
+        seen = d.to[~np.isnan(d.to)]
+        click.echo(
+            f"frame {i}: subpage {d.subpage}, Ta {d.ta:.2f} degC, Vdd {d.vdd:.3f} V, "
+            f"To {seen.min():.2f} .. {seen.max():.2f} degC (mean {seen.mean():.2f}, "
+            f"{seen.size} pixels)"
         )
 
 
@@ -232,6 +316,14 @@ def check(camera_port: str, servo_port: str, as_json: bool) -> None:
     help="Run this ELF of the controller's firmware (`todo rig firmware --build`) in simavr "
     "as the servo controller; the servo follows its pulses.",
 )
+@click.option(
+    "--camera-kind",
+    type=click.Choice(["gy", "i2c"]),
+    default="gy",
+    show_default=True,
+    help="gy: a GY-MCU90640 on a pty; i2c: a bare MLX90640's registers on an emulated I2C "
+    "bus, named i2c:PATH (its raw words go through the Melexis calibration pipeline).",
+)
 def sim(
     environment: str,
     seed: int,
@@ -240,6 +332,7 @@ def sim(
     directory: Path | None,
     duration: float | None,
     servo_firmware: Path | None,
+    camera_kind: str,
 ) -> None:
     """Run an emulated camera and servo controller on pseudo-terminals.
 
@@ -253,6 +346,7 @@ def sim(
     Examples:
       todo rig sim --env garden --seed 0 --speedup 4
       todo rig sim --servo-firmware firmware/todo_servo-uno.elf
+      todo rig sim --camera-kind i2c   (camera: i2c:/tmp/todo-rig-.../camera)
       todo record --env garden --camera PATH --servo PATH   (in another shell)
     """
     from thermal_odometry_cli.sim.devices import EmulatedRig, RigWorld
@@ -262,6 +356,7 @@ def sim(
         speedup=speedup,
         directory=directory,
         servo_firmware=servo_firmware,
+        camera_kind=camera_kind,
     ) as emu:
         click.echo(f"camera: {emu.camera_path}")
         click.echo(f"servo: {emu.servo_path}", nl=True)
@@ -352,6 +447,7 @@ def firmware(
       todo rig firmware --build --board nano
       todo rig firmware --flash /dev/ttyACM0 --board uno
       todo rig sim --servo-firmware firmware/todo_servo-uno.elf
+      todo rig sim --camera-kind i2c   (camera: i2c:/tmp/todo-rig-.../camera)
     """
     from thermal_odometry_cli.rig import avr
 

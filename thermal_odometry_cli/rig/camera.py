@@ -129,12 +129,15 @@ class Frame:
         skipped_before: Bytes the parser threw away between the previous valid frame
             and this one (0: it followed it directly; a whole frame's worth or more:
             frames were lost between them).
+        lost_before: Frames the source knows it lost just before this one (the bare
+            MLX90640's driver, from subpages it did not read in time).
     """
 
     pixels: np.ndarray
     ta: int
     host_ns: int = 0
     skipped_before: int = 0
+    lost_before: int = 0
 
 
 class FrameParser:
@@ -294,6 +297,20 @@ class GYCamera:
 
     def set_refresh(self, hz: float) -> None:
         self.send(refresh_command(hz))
+
+    def configure(self, fps: float) -> None:
+        """Full frames per second, sent as they come (auto-output mode)."""
+        self.send(refresh_command(fps))
+        self.send(AUTO_MODE)
+
+    @property
+    def stats(self) -> ParserStats:
+        return self.parser.stats
+
+    @property
+    def transfer_s(self) -> float:
+        """One frame's time on the wire at this baud rate."""
+        return frame_transfer_s(self.baud or 460800)
 
     def set_emissivity(self, eps: float) -> None:
         self.send(emissivity_command(eps))

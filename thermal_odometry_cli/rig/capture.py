@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from thermal_odometry_cli.errors import ThermalOdometryError
-from thermal_odometry_cli.rig.camera import CameraError, GYCamera
+from thermal_odometry_cli.rig.camera import CameraError
+from thermal_odometry_cli.rig.sources import Camera
 
 if TYPE_CHECKING:
     from thermal_odometry_cli.dataset.capture import CaptureWriter
@@ -111,7 +112,7 @@ def frames_text(n: int) -> str:
 
 
 def capture(
-    camera: GYCamera, config: CaptureConfig, writer: CaptureWriter | None = None
+    camera: Camera, config: CaptureConfig, writer: CaptureWriter | None = None
 ) -> CaptureReport:
     """Read ``config.frames`` frames from ``camera``, handing them to ``writer``.
 
@@ -149,7 +150,7 @@ def capture(
     except KeyboardInterrupt:
         interrupted = True
     seconds = time.monotonic() - start
-    st = camera.parser.stats
+    st = camera.stats
     return CaptureReport(
         port=camera.url,
         baud=camera.baud,
@@ -163,9 +164,9 @@ def capture(
     )
 
 
-def _stalled(camera: GYCamera, count: int, timeout_s: float) -> str:
+def _stalled(camera: Camera, count: int, timeout_s: float) -> str:
     """Why a capture stopped: the camera went quiet after ``count`` frames (or sent none)."""
-    st = camera.parser.stats
+    st = camera.stats
     seen = f"{st.skipped_bytes} bytes skipped, {st.bad_checksums} bad checksums"
     if count:
         return (
@@ -173,6 +174,8 @@ def _stalled(camera: GYCamera, count: int, timeout_s: float) -> str:
             f"{frames_text(count)} ({seen})"
         )
     return (
-        f"no valid frame from {camera.url} in {timeout_s:g} s at {camera.baud} baud ({seen}): "
+        f"no valid frame from {camera.url} in {timeout_s:g} s"
+        + (f" at {camera.baud} baud" if camera.baud else "")
+        + f" ({seen}): "
         "is it the camera's port?"
     )

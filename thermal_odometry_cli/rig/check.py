@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from thermal_odometry_cli.errors import ThermalOdometryError
-from thermal_odometry_cli.rig.camera import GYCamera
 from thermal_odometry_cli.rig.servo import ServoController
+from thermal_odometry_cli.rig.sources import camera_for
 
 
 class CheckError(ThermalOdometryError):
@@ -66,7 +66,7 @@ class CheckResult:
 
     Attributes:
         camera: The camera's port.
-        baud: The camera's baud rate (detected).
+        baud: The camera's baud rate (detected); None for a bare MLX90640 on I2C.
         mean_c: The frame's mean pixel temperature, degC.
         ta_c: The sensor's own temperature with that frame, degC.
         servo: The servo controller's port.
@@ -76,7 +76,7 @@ class CheckResult:
     """
 
     camera: str
-    baud: int
+    baud: int | None
     mean_c: float
     ta_c: float
     servo: str
@@ -115,10 +115,9 @@ def check(config: CheckConfig) -> CheckResult:
         ServoError: the controller cannot be opened, does not answer, or refuses the move.
         CameraError: the camera cannot be opened or sends no valid frame.
     """
-    with ServoController(config.servo) as servo, GYCamera(config.camera, None) as cam:
+    with ServoController(config.servo) as servo, camera_for(config.camera, None) as cam:
         frame = cam.frames(1)[0]
         assert servo.info is not None  # connect() sets it
-        assert cam.baud is not None  # open() detects it
         servo.limits(*config.limits_deg, config.accel_dps2)
         servo.home()
         servo.plan(config.speed_dps, config.passes)

@@ -17,7 +17,7 @@ import logging
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +26,10 @@ import numpy as np
 from thermal_odometry_cli.dataset.schema import LENSES_DEG, FrameBatch, SensorConfig
 from thermal_odometry_cli.dataset.writer import AcquisitionWriter, refuse_non_dataset
 from thermal_odometry_cli.errors import ThermalOdometryError
-from thermal_odometry_cli.rig.camera import AUTO_MODE, CameraError, GYCamera, refresh_command
+from thermal_odometry_cli.rig.camera import CameraError
 from thermal_odometry_cli.rig.labels import Latency, StatusArrays, label_frames, status_arrays
 from thermal_odometry_cli.rig.servo import ServoController, ServoError, Status
+from thermal_odometry_cli.rig.sources import Camera, camera_for
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
 
 log = logging.getLogger(__name__)
@@ -274,12 +275,14 @@ def record(
         refuse_non_dataset(Path(config.data))
     _warm_up_writer()
 
-    camera = GYCamera(config.camera, config.baud)
+    camera = camera_for(config.camera, config.baud, refresh_hz=2 * fps)
     camera.open()
+    if config.latency.transfer_s != camera.transfer_s and camera.baud is None:
+        # A bare sensor on I2C: a subpage's words take their own time on the bus.
+        config = replace(config, latency=replace(config.latency, transfer_s=camera.transfer_s))
     try:
         with ServoController(config.servo, timeout=config.servo_timeout_s) as servo:
-            camera.send(refresh_command(8.0))  # the board's "8 Hz": 8 full frames/s
-            camera.send(AUTO_MODE)
+            camera.configure(fps)  # the board's "8 Hz": 8 full frames/s (the sensor's 16 Hz)
             camera.frames(1, timeout=3.0)  # it answers like a camera
             lo, hi = config.limits_deg
             servo.limits(lo, hi, config.accel_dps2)
@@ -363,7 +366,7 @@ def _wait_home(servo: ServoController, lo: float, timeout: float) -> None:
 def _run(
     config: RecordConfig,
     plan: SweepPlan,
-    camera: GYCamera,
+    camera: Camera,
     servo: ServoController,
     writer: AcquisitionWriter,
     bar: Any,
@@ -447,7 +450,7 @@ def _run(
         if config.frames is not None and numbering.last_index + 1 >= config.frames:
             break
     bar.update(len(step_ends) - shown_step)
-    st = camera.parser.stats
+    st = camera.stats
     n = writer.frames_written + writer.frames_buffered
     return RecordResult(
         acquisition_id=writer.record.id,
@@ -515,9 +518,9 @@ def _servo_silent(
     )
 
 
-def _show_rate(bar: Any, writer: AcquisitionWriter, camera: GYCamera, elapsed: float) -> None:
+def _show_rate(bar: Any, writer: AcquisitionWriter, camera: Camera, elapsed: float) -> None:
     """Frames so far, their rate and the link's errors, beside the progress bar."""
-    st = camera.parser.stats
+    st = camera.stats
     bar.set_postfix_str(
         f"{writer.frames_written + writer.frames_buffered} frames, "
         f"{(writer.frames_written + writer.frames_buffered) / max(elapsed, 1e-9):.1f} fps, "
@@ -535,7 +538,7 @@ def _next_segment(config: RecordConfig, writer: AcquisitionWriter) -> int:
     return int(f.segment_id.max(initial=-1)) + 1
 
 
-def _reconnect(camera: GYCamera, config: RecordConfig) -> None:
+def _reconnect(camera: Camera, config: RecordConfig) -> None:
     """Reopen a camera that vanished, backing off, until ``reconnect_s`` runs out."""
     camera.close()
     deadline = time.monotonic() + config.reconnect_s

@@ -48,6 +48,7 @@ from thermal_odometry_cli.rig.servo import (
 )
 from thermal_odometry_cli.rig.sweep import PHASE_CODES, SweepError, SweepPlan, command
 from thermal_odometry_cli.servo_spec import HOME_SPEED_DPS, STATUS_HZ, ServoParams
+from thermal_odometry_cli.sim.i2c_sensor import EmulatedMLX90640, I2CFaults, I2CSocketServer
 from thermal_odometry_cli.sim.scene import build_world
 from thermal_odometry_cli.sim.sensor import Camera, SensorParams
 from thermal_odometry_cli.sim.servo import ServoTrace, simulate_servo
@@ -60,6 +61,7 @@ TERMIOS_BAUDS = {
     getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800)
 }
 FIRMWARE = "1.0.0-emulated"
+CAMERA_KINDS = ("gy", "i2c")
 MAX_STEPS = 32  # the firmware's queue
 
 
@@ -170,6 +172,10 @@ class EmulatedRig:
             (:class:`~thermal_odometry_cli.sim.avr_servo.FirmwareServo`) instead of
             the emulated controller: the host talks to the real program, and the
             servo, so the camera's view, follows the pulses it puts on pin 9.
+        camera_kind: ``gy`` (a GY-MCU90640 on a pty) or ``i2c`` (a bare MLX90640's
+            registers on the emulated I2C bus, :mod:`~thermal_odometry_cli.sim.i2c_sensor`,
+            at ``i2c:DIR/camera``).
+        i2c_faults: Faults of the bare sensor (``camera_kind="i2c"``).
 
     Raises:
         SimulationError: an environment the simulator has no model of, or
@@ -187,6 +193,8 @@ class EmulatedRig:
         faults: Faults | None = None,
         directory: Path | None = None,
         servo_firmware: Path | None = None,
+        camera_kind: str = "gy",
+        i2c_faults: I2CFaults | None = None,
     ) -> None:
         from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
         from thermal_odometry_cli.sim.presets import _seed
@@ -216,7 +224,17 @@ class EmulatedRig:
         self._tmp = None if directory else tempfile.TemporaryDirectory(prefix="todo-rig-")
         self.directory = Path(directory or self._tmp.name)  # type: ignore[union-attr]
         self.directory.mkdir(parents=True, exist_ok=True)
+        if camera_kind not in CAMERA_KINDS:
+            raise SimulationError(f"camera kind must be one of {CAMERA_KINDS}, not {camera_kind!r}")
+        self.camera_kind = camera_kind
         self._camera = _Pty(self.directory / "camera")
+        if camera_kind == "i2c":
+            self._camera.unplug()  # no board on a pty: the sensor's bus takes its name
+        self.i2c_sensor: EmulatedMLX90640 | None = None
+        self._i2c: I2CSocketServer | None = None
+        if camera_kind == "i2c":
+            self.i2c_sensor = EmulatedMLX90640(self._i2c_scene, self.now, faults=i2c_faults)
+            self._i2c = I2CSocketServer(self.i2c_sensor, self.directory / "camera")
         self.firmware = None
         if servo_firmware is not None:
             from thermal_odometry_cli.sim.avr_servo import FirmwareServo
@@ -252,6 +270,8 @@ class EmulatedRig:
 
     @property
     def camera_path(self) -> str:
+        if self._i2c is not None:
+            return f"i2c:{self._i2c.path}"
         return str(self._camera.link)
 
     @property
@@ -272,7 +292,8 @@ class EmulatedRig:
         if self.firmware is not None:
             self.firmware.t0 = self._t0
             self.firmware.start()
-        for target in (self._run_camera,) + ((self._run_servo,) if self._servo else ()):
+        camera = self._run_camera if self._i2c is None else self._run_i2c
+        for target in (camera,) + ((self._run_servo,) if self._servo else ()):
             t = threading.Thread(
                 target=self._guard, args=(target,), daemon=True, name=target.__name__
             )
@@ -292,6 +313,8 @@ class EmulatedRig:
         for t in self._threads:
             t.join(timeout=5)
         self._camera.unplug()
+        if self._i2c is not None:
+            self._i2c.unplug()
         if self._servo is not None:
             self._servo.unplug()
         if self.firmware is not None:
@@ -388,6 +411,41 @@ class EmulatedRig:
             if self.auto_mode and not stalled:
                 self._send_frame(k, first, run_at)
             k += 1
+
+    def _run_i2c(self) -> None:
+        """The bare sensor answers on the bus by itself; this only unplugs and replugs it."""
+        assert self._i2c is not None
+        self.i2c_sensor._origin = self.now()  # type: ignore[union-attr]  # powered on now
+        self._i2c.plug()
+        f = self.faults
+        while f.camera_unplug_at is not None:
+            if not self._sleep_until(f.camera_unplug_at):
+                return
+            f.camera_unplug_at = None
+            self._i2c.unplug()
+            log.info("emulated I2C sensor gone at %.2f s", self.now())
+            if not self._sleep_until(self.now() + f.camera_unplug_s):
+                return
+            self._i2c.plug()
+
+    def _i2c_scene(self, k: int, t_start: float) -> tuple[np.ndarray, float]:
+        """What the bare sensor sees in frame ``k`` (both subpages, from ``t_start``): the
+        simulator's frame for that time, numbered from RUN as the board's frames are."""
+        with self._lock:
+            run_at = self.run_at
+        offset = run_at if run_at is not None else 0.0
+        period = 2.0 / self.i2c_sensor.refresh_hz  # type: ignore[union-attr]
+        if run_at is not None and t_start >= run_at - period / 2:
+            number = round((t_start - run_at) / period)
+        else:
+            number = 10**9 + k
+        pixels, ta = self.camera_model.frames(
+            np.array([t_start - offset]), lambda tt: self.heading(tt + offset), np.array([number])
+        )
+        key = hashlib.blake2b(pixels.tobytes(), digest_size=16).digest()
+        self.exposures[key] = t_start + self.camera_model.subpage_s
+        self.frames_sent += 1
+        return pixels[0] / 100.0, float(ta[0]) / 100.0
 
     def _send_frame(self, k: int, first: int, run_at: float | None) -> None:
         period = 1.0 / self.fps
