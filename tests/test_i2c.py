@@ -16,15 +16,21 @@ import pytest
 from click.testing import CliRunner
 
 from thermal_odometry_cli.cli import cli as main
-from thermal_odometry_cli.dataset.reader import load_frames
+from thermal_odometry_cli.dataset.reader import load_frames, load_raw_words
+from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.validate import validate_dataset
 from thermal_odometry_cli.rig import melexis
 from thermal_odometry_cli.rig.camera import CameraError
 from thermal_odometry_cli.rig.i2c import I2CError, LinuxI2C, parse_spec
-from thermal_odometry_cli.rig.mlx_i2c import MLX90640Camera
+from thermal_odometry_cli.rig.mlx_i2c import BARE_BOARD, MLX90640Camera, recompute_pixels
 from thermal_odometry_cli.rig.record import RecordConfig, record
 from thermal_odometry_cli.sim.devices import EmulatedRig, Faults, RigWorld
-from thermal_odometry_cli.sim.i2c_sensor import EmulatedMLX90640, I2CFaults, I2CSocketServer
+from thermal_odometry_cli.sim.i2c_sensor import (
+    EmulatedMLX90640,
+    I2CFaults,
+    I2CSocketServer,
+    vendor_eeprom,
+)
 
 VECTOR = Path(__file__).parent / "data" / "mlx90640"
 
@@ -239,6 +245,16 @@ def test_record_from_the_bare_sensor_survives_it_vanishing(tmp_path: Path) -> No
     assert len(before) >= 0.9 * (before[-1] + 1)
     assert len(after) >= 0.6 * (200 - after[0])
     np.testing.assert_array_equal(f.pixels.reshape(len(f), -1).std(axis=1) > 0, True)
+
+    # The raw words and the EEPROM are kept: the pixels recompute from them exactly.
+    m = Manifest.read(tmp_path)
+    assert m.sensor.board == BARE_BOARD and m.sensor.eeprom is not None
+    assert m.sensor.eeprom == tuple(int(w) for w in vendor_eeprom())
+    index, raw = load_raw_words(tmp_path, "kitchen-01")
+    np.testing.assert_array_equal(index, f.frame_index)
+    pixels, ta = recompute_pixels(raw, np.array(m.sensor.eeprom), m.sensor.emissivity)
+    np.testing.assert_array_equal(pixels, f.pixels)
+    np.testing.assert_allclose(ta / 100, f.sensor_temp_c, atol=1e-6)
     assert f.pixels is not None and np.ptp(f.pixels) > 100  # a scene, not a constant
 
 
@@ -268,3 +284,45 @@ def test_rig_capture_and_decode_from_the_command_line(tmp_path: Path) -> None:
     assert mine.sum() == 384 and np.abs(to[mine] - expected[mine]).max() < 0.01
     r = CliRunner().invoke(main, ["rig", "decode", "--eeprom", eeprom, "--frames", eeprom])
     assert r.exit_code == 2 and "834 words each" in r.output
+
+
+def test_raw_words_round_trip_through_a_shard_and_a_gy_dataset_has_none(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    from thermal_odometry_cli.dataset.reader import load_raw_words as load_raw
+    from thermal_odometry_cli.dataset.schema import FrameBatch
+    from thermal_odometry_cli.dataset.shards import (
+        RAW_FIELD,
+        batch_to_table,
+        check_schema,
+        table_to_batch,
+    )
+    from thermal_odometry_cli.errors import DatasetError
+    from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
+
+    rng = np.random.default_rng(0)
+    z = np.zeros(3)
+    batch = FrameBatch(
+        pixels=rng.integers(-100, 100, (3, 24, 32)).astype(np.int16),
+        timestamp_ns=np.arange(3),
+        sensor_temp=z,
+        speed_dps=z,
+        angle_deg=z,
+        segment_id=z - 1,
+        frame_index=np.arange(3),
+        raw_words=rng.integers(0, 65536, (3, 2, 834)).astype(np.uint16),
+    )
+    table = batch_to_table(batch, "lab-01", "lab")
+    assert check_schema(table.schema) == []
+    back = table_to_batch(table)
+    assert back.raw_words is not None
+    np.testing.assert_array_equal(back.raw_words, batch.raw_words)
+    wrong = table.schema.set(
+        table.schema.get_field_index("raw_words"), RAW_FIELD.with_type(pa.list_(pa.int32(), 1668))
+    )
+    assert "column 'raw_words' is" in check_schema(wrong)[0]
+
+    simulate_dataset(SimulateConfig(data=tmp_path, seed=0, counts={"lab": [480]}))
+    assert "eeprom" not in Manifest.read(tmp_path).sensor.to_dict()  # as before bare sensors
+    with pytest.raises(DatasetError, match="not recorded from a bare"):
+        load_raw(tmp_path, "lab-01")

@@ -33,6 +33,12 @@ FRAME_BYTES = 1544
 """One frame on the wire: header 2, length 2, pixels 768 x 2, Ta 2, checksum 2."""
 PAYLOAD_LENGTH = 0x0602  # 1538: the pixels and Ta, 2 bytes each
 
+EEPROM_WORDS = 832
+"""The bare sensor's EEPROM, 0x2400..0x273F: its factory calibration."""
+RAW_FRAME_WORDS = 834
+"""One raw subpage as read off the bare sensor: 768 pixel words, 64 auxiliary words,
+the control register, the subpage number."""
+
 # --- the serial line ---------------------------------------------------------
 
 BITS_PER_BYTE = 10  # 8N1: a start bit, 8 data bits, a stop bit

@@ -288,3 +288,35 @@ def acquisition_slices(frames: Frames) -> Sequence[tuple[str, str, slice]]:
         (a, e, frames.rows(a))
         for a, e in zip(frames.acquisition_ids, frames.environments, strict=True)
     ]
+
+
+def load_raw_words(root: Path, acquisition_id: str) -> tuple[np.ndarray, np.ndarray]:
+    """A bare sensor's raw words of one acquisition, for recomputing its pixels.
+
+    Returns:
+        frame_index (n,) int64 and raw_words (n, 2, 834) uint16 (the shards'
+        optional ``raw_words`` column; the EEPROM is the manifest's ``sensor.eeprom``).
+
+    Raises:
+        DatasetError: the acquisition was not recorded from a bare sensor (no such
+            column), or a shard is unreadable.
+    """
+    from thermal_odometry_cli.dataset.schema import RAW_SHAPE, Manifest
+    from thermal_odometry_cli.dataset.shards import RAW_FIELD, read_table
+
+    a = Manifest.read(root).acquisition(acquisition_id)
+    index, raw = [], []
+    for s in a.shards:
+        path = root / s.path
+        table = read_table(path)
+        if RAW_FIELD.name not in table.column_names:
+            raise DatasetError(
+                f"{path} has no raw_words: {acquisition_id} was not recorded from a bare "
+                "MLX90640 (--camera i2c:...), so its pixels cannot be recomputed"
+            )
+        index.append(table.column("frame_index").to_numpy())
+        col = table.column(RAW_FIELD.name).combine_chunks()
+        raw.append(col.values.to_numpy(zero_copy_only=False).reshape(-1, *RAW_SHAPE))
+    if not raw:
+        return np.zeros(0, np.int64), np.zeros((0, *RAW_SHAPE), np.uint16)
+    return np.concatenate(index), np.concatenate(raw)

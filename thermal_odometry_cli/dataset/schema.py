@@ -26,13 +26,19 @@ import numpy as np
 
 from thermal_odometry_cli.errors import ManifestError
 from thermal_odometry_cli.mlx90640 import COLS as COLS
+from thermal_odometry_cli.mlx90640 import (
+    EEPROM_WORDS,
+    RAW_FRAME_WORDS,
+    fov_problem,
+    reading_pattern_problem,
+    refresh_problem,
+)
 from thermal_odometry_cli.mlx90640 import LENSES_DEG as LENSES_DEG
 from thermal_odometry_cli.mlx90640 import PIXEL_MAX_C as PIXEL_MAX_C
 from thermal_odometry_cli.mlx90640 import PIXEL_MIN_C as PIXEL_MIN_C
 from thermal_odometry_cli.mlx90640 import PIXELS as PIXELS
 from thermal_odometry_cli.mlx90640 import REFRESH_RATES_HZ as REFRESH_RATES_HZ
 from thermal_odometry_cli.mlx90640 import ROWS as ROWS
-from thermal_odometry_cli.mlx90640 import fov_problem, reading_pattern_problem, refresh_problem
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +95,8 @@ UNITS: dict[str, str] = {
 AcquisitionStatus = Literal["recording", "closed"]
 ACQUISITION_STATUSES = ("recording", "closed")
 NO_SEGMENT = -1
+RAW_SHAPE = (2, RAW_FRAME_WORDS)
+"""A frame's raw words from a bare sensor: its two subpages."""
 """Segment id of frames taken during acceleration or reversal."""
 
 
@@ -216,6 +224,9 @@ class SensorConfig:
         fps: Full frames per second (half the refresh setting).
         reading_pattern: ``chess`` (factory default) or ``interleaved``.
         emissivity: Emissivity the board was set to.
+        eeprom: A bare sensor's 832 EEPROM words, the calibration its raw words
+            (the shards' optional ``raw_words`` column) are turned into degC with;
+            None for a board that calibrates the sensor itself.
     """
 
     model: str = "MLX90640"
@@ -227,6 +238,7 @@ class SensorConfig:
     fps: float = 8.0
     reading_pattern: str = "chess"
     emissivity: float = 0.95
+    eeprom: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         where = "sensor"
@@ -250,17 +262,31 @@ class SensorConfig:
             where,
             f"emissivity must be in (0, 1], got {self.emissivity!r}",
         )
+        if self.eeprom is not None:
+            words = tuple(self.eeprom)
+            _require(
+                len(words) == EEPROM_WORDS
+                and all(isinstance(w, int) and 0 <= w <= 0xFFFF for w in words),
+                where,
+                f"eeprom must be {EEPROM_WORDS} words in 0..65535",
+            )
+            object.__setattr__(self, "eeprom", words)
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["fov_deg"] = list(self.fov_deg)
+        if self.eeprom is None:
+            del d["eeprom"]  # a board's dataset, as before bare sensors
+        else:
+            d["eeprom"] = list(self.eeprom)
         return d
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SensorConfig:
         kw = _known(cls, data, "sensor")
-        if "fov_deg" in kw and isinstance(kw["fov_deg"], list):
-            kw["fov_deg"] = tuple(kw["fov_deg"])
+        for key in ("fov_deg", "eeprom"):
+            if key in kw and isinstance(kw[key], list):
+                kw[key] = tuple(kw[key])
         try:
             return cls(**kw)
         except TypeError as e:  # a value of the wrong type reached a comparison
@@ -683,6 +709,8 @@ class FrameBatch:
         angle_deg: (n,) float32 servo angle.
         segment_id: (n,) int32, :data:`NO_SEGMENT` outside constant-speed passes.
         frame_index: (n,) int64, or None to number frames on from the last one.
+        raw_words: (n, 2, 834) uint16, the raw subpage words a bare sensor's pixels
+            were computed from (subpage 0, then 1), or None.
     """
 
     pixels: np.ndarray
@@ -692,6 +720,7 @@ class FrameBatch:
     angle_deg: np.ndarray
     segment_id: np.ndarray
     frame_index: np.ndarray | None = None
+    raw_words: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         from thermal_odometry_cli.errors import DatasetMismatchError
@@ -717,6 +746,13 @@ class FrameBatch:
             if a.shape != (n,):
                 raise DatasetMismatchError(f"{name} must have shape ({n},), got {a.shape}")
             setattr(self, name, a.astype(dtype, copy=False))
+        if self.raw_words is not None:
+            raw = np.asarray(self.raw_words)
+            if raw.shape != (n, *RAW_SHAPE):
+                raise DatasetMismatchError(
+                    f"raw_words must have shape ({n}, 2, 834), got {raw.shape}"
+                )
+            self.raw_words = raw.astype(np.uint16, copy=False)
 
     def __len__(self) -> int:
         return int(self.pixels.shape[0])
@@ -730,6 +766,7 @@ class FrameBatch:
             angle_deg=self.angle_deg[start:stop],
             segment_id=self.segment_id[start:stop],
             frame_index=None if self.frame_index is None else self.frame_index[start:stop],
+            raw_words=None if self.raw_words is None else self.raw_words[start:stop],
         )
 
     @staticmethod
@@ -748,6 +785,11 @@ class FrameBatch:
             frame_index=(
                 np.concatenate([b.frame_index for b in batches])
                 if all(has_index) and batches
+                else None
+            ),
+            raw_words=(
+                np.concatenate([b.raw_words for b in batches])
+                if batches and all(b.raw_words is not None for b in batches)
                 else None
             ),
         )

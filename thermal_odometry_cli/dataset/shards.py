@@ -24,6 +24,7 @@ from thermal_odometry_cli.dataset.schema import (
     FORMAT_VERSION,
     NO_SEGMENT,
     PIXELS,
+    RAW_SHAPE,
     ROWS,
     SHARD_FILE,
     SHARD_RE,
@@ -64,6 +65,19 @@ FRAME_SCHEMA = pa.schema(
 """One row per frame. ``segment_id`` is null for frames outside constant-speed passes."""
 
 COLUMNS = tuple(FRAME_SCHEMA.names)
+
+RAW_FIELD = pa.field(
+    "raw_words",
+    pa.list_(pa.uint16(), RAW_SHAPE[0] * RAW_SHAPE[1]),
+    nullable=True,
+    metadata={
+        "shape": f"{RAW_SHAPE[0]},{RAW_SHAPE[1]}",
+        "what": "a bare MLX90640's raw subpage words the pixels were computed from "
+        "(subpage 0, then 1; the EEPROM is the manifest's sensor.eeprom)",
+    },
+)
+"""The optional column of a recording from a bare sensor (docs/data-format.md)."""
+RAW_SCHEMA = FRAME_SCHEMA.append(RAW_FIELD)
 
 META_KIND = b"todo.kind"
 META_VERSION = b"todo.format_version"
@@ -109,8 +123,18 @@ def batch_to_table(batch: FrameBatch, acquisition_id: str, environment: str) -> 
             pa.array(batch.speed_dps, type=pa.float32()),
             pa.array(batch.angle_deg, type=pa.float32()),
             pa.array(seg, type=pa.int32(), mask=seg == NO_SEGMENT),
+            *(
+                []
+                if batch.raw_words is None
+                else [
+                    pa.FixedSizeListArray.from_arrays(
+                        pa.array(np.ascontiguousarray(batch.raw_words).reshape(-1), pa.uint16()),
+                        RAW_SHAPE[0] * RAW_SHAPE[1],
+                    )
+                ]
+            ),
         ],
-        schema=FRAME_SCHEMA,
+        schema=FRAME_SCHEMA if batch.raw_words is None else RAW_SCHEMA,
     )
 
 
@@ -120,6 +144,10 @@ def table_to_batch(table: pa.Table) -> FrameBatch:
     n = table.num_rows
     values = pix.values.to_numpy(zero_copy_only=False) if n else np.zeros(0, np.int16)
     seg = table.column("segment_id").fill_null(NO_SEGMENT).to_numpy()
+    raw = None
+    if RAW_FIELD.name in table.column_names:
+        col = table.column(RAW_FIELD.name).combine_chunks()
+        raw = col.values.to_numpy(zero_copy_only=False).reshape(n, *RAW_SHAPE)
     return FrameBatch(
         pixels=values.reshape(n, ROWS, COLS),
         timestamp_ns=table.column("timestamp_ns").to_numpy(),
@@ -128,6 +156,7 @@ def table_to_batch(table: pa.Table) -> FrameBatch:
         angle_deg=table.column("angle_deg").to_numpy(),
         segment_id=seg.astype(np.int32),
         frame_index=table.column("frame_index").to_numpy(),
+        raw_words=raw,
     )
 
 
@@ -203,7 +232,10 @@ def check_schema(schema: pa.Schema) -> list[str]:
             problems.append(f"missing column {f.name!r}")
         elif not schema.field(i).type.equals(f.type):
             problems.append(f"column {f.name!r} is {schema.field(i).type}, expected {f.type}")
-    extra = sorted(set(schema.names) - set(FRAME_SCHEMA.names))
+    i = schema.get_field_index(RAW_FIELD.name)
+    if i >= 0 and not schema.field(i).type.equals(RAW_FIELD.type):
+        problems.append(f"column 'raw_words' is {schema.field(i).type}, expected {RAW_FIELD.type}")
+    extra = sorted(set(schema.names) - set(FRAME_SCHEMA.names) - {RAW_FIELD.name})
     if extra:
         problems.append(f"unexpected column(s) {', '.join(map(repr, extra))}")
     return problems

@@ -131,6 +131,8 @@ class Frame:
             frames were lost between them).
         lost_before: Frames the source knows it lost just before this one (the bare
             MLX90640's driver, from subpages it did not read in time).
+        raw_words: (2, 834) uint16, the raw subpages a bare sensor's pixels were
+            computed from (None from the GY-MCU90640, which sends degC).
     """
 
     pixels: np.ndarray
@@ -138,6 +140,7 @@ class Frame:
     host_ns: int = 0
     skipped_before: int = 0
     lost_before: int = 0
+    raw_words: np.ndarray | None = None
 
 
 class FrameParser:

@@ -35,12 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from thermal_odometry_cli.errors import ThermalOdometryError
-from thermal_odometry_cli.mlx90640 import COLS, PIXELS, ROWS
+from thermal_odometry_cli.mlx90640 import COLS, PIXELS, RAW_FRAME_WORDS, ROWS
+from thermal_odometry_cli.mlx90640 import EEPROM_WORDS as EEPROM_WORDS
 
-EEPROM_WORDS = 832
-"""EEPROM 0x2400..0x273F."""
-FRAME_WORDS = 834
+FRAME_WORDS = RAW_FRAME_WORDS
 """768 pixel words, 64 auxiliary words, the control register, the subpage number."""
+
 RAM_WORDS = PIXELS + 64
 CTRL_INDEX = 832
 SUBPAGE_INDEX = 833

@@ -31,7 +31,7 @@ fails raises :class:`CameraError`, as a serial port that vanished does, and
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +51,8 @@ STATUS_READY = 0x0008
 STATUS_CLEAR = 0x0030
 NOT_MEASURED = 0x7FFF
 RETRIES = 3
+BARE_BOARD = "none (bare sensor on I2C)"
+"""The manifest's ``sensor.board`` for a recording from a bare MLX90640."""
 STUCK_LIMIT = 3
 """Subpages in a row whose RAM has not changed before the data-ready bit counts as stuck."""
 
@@ -82,7 +84,6 @@ class RawSubpage:
 @dataclass
 class _Pairing:
     first: RawSubpage | None = None
-    decoded: melexis.Decoded | None = None
     lost: int = 0
     last_pixels: dict[int, bytes] = field(default_factory=dict)
     unchanged: int = 0
@@ -97,7 +98,6 @@ class MLX90640Camera:
         chess: Chess pattern (the factory calibration's); False: interleaved (TV).
         emissivity: Of the scene, for To.
         eeprom_sha256: Refuse a sensor whose EEPROM is not this one (a dataset's record).
-        keep_raw: Keep every subpage's words in :attr:`raw` (for a raw recording).
     """
 
     baud = None
@@ -109,7 +109,6 @@ class MLX90640Camera:
         chess: bool = True,
         emissivity: float = 1.0,
         eeprom_sha256: str | None = None,
-        keep_raw: bool = False,
     ) -> None:
         self.url = url
         self.spec = parse_spec(url)
@@ -118,8 +117,6 @@ class MLX90640Camera:
         self.chess = chess
         self.emissivity = emissivity
         self.expected_sha256 = eeprom_sha256
-        self.keep_raw = keep_raw
-        self.raw: list[RawSubpage] = []
         self.stats = I2CStats()
         self.calibration: Calibration | None = None
         self.eeprom: np.ndarray | None = None
@@ -299,8 +296,6 @@ class MLX90640Camera:
             sub = self.read_subpage(max(0.0, deadline - time.monotonic()))
             if sub is None:
                 return []
-            if self.keep_raw:
-                self.raw.append(sub)
             if not self._valid(sub):
                 self.stats.bad_checksums += 1
                 self._pair.first = None
@@ -311,23 +306,15 @@ class MLX90640Camera:
                 if p.first is not None:
                     self.stats.missed_subpages += 1
                     p.lost += 1  # the subpage 1 between was never read: a frame is lost
-                p.first, p.decoded = (
-                    sub,
-                    melexis.object_temperature(sub.words, cal, self.emissivity),
-                )
+                p.first = sub
                 continue
-            if p.first is None or p.decoded is None:
+            if p.first is None:
                 self.stats.missed_subpages += 1
                 continue  # a subpage 1 without its subpage 0
-            second = melexis.object_temperature(sub.words, cal, self.emissivity)
-            to = np.where(np.isnan(second.to), p.decoded.to, second.to)
-            frame = Frame(
-                pixels=_centi(to),
-                ta=round((p.decoded.ta + second.ta) / 2 * 100),
-                host_ns=sub.host_ns,
-                lost_before=p.lost,
-            )
-            p.first, p.decoded, p.lost = None, None, 0
+            raw = np.stack([p.first.words, sub.words])
+            pixels, ta = frame_pixels(raw, cal, self.emissivity)
+            frame = Frame(pixels, ta, sub.host_ns, lost_before=p.lost, raw_words=raw)
+            p.first, p.lost = None, 0
             self.stats.frames += 1
             return [frame]
 
@@ -350,8 +337,35 @@ class MLX90640Camera:
         return out[:count]
 
 
-def _centi(to: np.ndarray) -> np.ndarray:
-    """(24, 32) degC to the datasets' int16 centi-degC, in the GY-MCU90640's orientation
-    (the board forwards the sensor's pixel order, which its decoder mirrors left-right)."""
+def frame_pixels(
+    raw_words: np.ndarray, cal: Calibration, emissivity: float = 1.0
+) -> tuple[np.ndarray, int]:
+    """A frame's pixels and Ta as the datasets store them, from its two raw subpages.
+
+    Args:
+        raw_words: (2, 834): subpage 0's words, then subpage 1's.
+
+    Returns:
+        (24, 32) int16 centi-degC in the GY-MCU90640's orientation (the board forwards
+        the sensor's pixel order, which its decoder mirrors left-right), and Ta in
+        centi-degC (the mean of the two subpages').
+    """
+    first = melexis.object_temperature(raw_words[0], cal, emissivity)
+    second = melexis.object_temperature(raw_words[1], cal, emissivity)
+    to = np.where(np.isnan(second.to), first.to, second.to)
     t = np.clip(np.nan_to_num(to, nan=0.0), -327.68, 327.67)
-    return np.ascontiguousarray(np.rint(t * 100).astype(np.int16).reshape(ROWS, COLS)[:, ::-1])
+    pixels = np.ascontiguousarray(np.rint(t * 100).astype(np.int16).reshape(ROWS, COLS)[:, ::-1])
+    return pixels, round((first.ta + second.ta) / 2 * 100)
+
+
+def recompute_pixels(
+    raw_words: np.ndarray, eeprom: np.ndarray | Sequence[int], emissivity: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """A recording's pixels and Ta recomputed from its raw words and its sensor's EEPROM
+    (:func:`~thermal_odometry_cli.dataset.reader.load_raw_words`, the manifest's
+    ``sensor.eeprom`` and ``sensor.emissivity``): (n, 24, 32) int16 and (n,) int16."""
+    cal = melexis.extract_parameters(np.asarray(eeprom))
+    out = [frame_pixels(r, cal, emissivity) for r in np.asarray(raw_words)]
+    if not out:
+        return np.zeros((0, ROWS, COLS), np.int16), np.zeros(0, np.int16)
+    return np.stack([p for p, _ in out]), np.array([t for _, t in out], np.int16)

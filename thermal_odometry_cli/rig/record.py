@@ -28,6 +28,7 @@ from thermal_odometry_cli.dataset.writer import AcquisitionWriter, refuse_non_da
 from thermal_odometry_cli.errors import ThermalOdometryError
 from thermal_odometry_cli.rig.camera import CameraError
 from thermal_odometry_cli.rig.labels import Latency, StatusArrays, label_frames, status_arrays
+from thermal_odometry_cli.rig.mlx_i2c import BARE_BOARD, MLX90640Camera
 from thermal_odometry_cli.rig.servo import ServoController, ServoError, Status
 from thermal_odometry_cli.rig.sources import Camera, camera_for
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
@@ -118,7 +119,8 @@ class _Clock:
         return np.asarray(offset + rate * (np.asarray(host_s) - h[0]))
 
 
-_Pending = tuple[int, float, np.ndarray, int]  # (index, ctrl arrival s, pixels, ta)
+# (index, ctrl arrival s, pixels, ta, a bare sensor's raw words or None)
+_Pending = tuple[int, float, np.ndarray, int, np.ndarray | None]
 
 
 class _Numbering:
@@ -247,8 +249,13 @@ def record(
     sensor = SensorConfig(fov_deg=LENSES_DEG[config.lens], refresh_hz=16.0, fps=fps)
     speeds = config.speeds_dps
     resume_id = None
+    eeprom_sha256 = None
     if config.resume:
         m = Manifest.read(config.data)
+        if m.sensor.eeprom is not None:  # a bare sensor: the same one must be on the bus
+            from thermal_odometry_cli.rig.melexis import eeprom_sha256 as sha
+
+            eeprom_sha256 = sha(np.array(m.sensor.eeprom))
         mine = [a for a in m.acquisitions if a.environment == config.environment]
         if not mine:
             raise RecordError(f"no {config.environment} acquisition in {config.data} to resume")
@@ -275,11 +282,19 @@ def record(
         refuse_non_dataset(Path(config.data))
     _warm_up_writer()
 
-    camera = camera_for(config.camera, config.baud, refresh_hz=2 * fps)
+    camera = camera_for(config.camera, config.baud, refresh_hz=2 * fps, eeprom_sha256=eeprom_sha256)
     camera.open()
-    if config.latency.transfer_s != camera.transfer_s and camera.baud is None:
-        # A bare sensor on I2C: a subpage's words take their own time on the bus.
+    if isinstance(camera, MLX90640Camera):
+        # A bare sensor: frames are stamped when its data-ready bit is seen, and the
+        # dataset keeps the EEPROM its raw words (the shards' raw_words) need.
         config = replace(config, latency=replace(config.latency, transfer_s=camera.transfer_s))
+        assert camera.eeprom is not None  # open() read it
+        sensor = replace(
+            sensor,
+            board=BARE_BOARD,
+            emissivity=camera.emissivity,
+            eeprom=tuple(int(w) for w in camera.eeprom),
+        )
     try:
         with ServoController(config.servo, timeout=config.servo_timeout_s) as servo:
             camera.configure(fps)  # the board's "8 Hz": 8 full frames/s (the sensor's 16 Hz)
@@ -426,7 +441,7 @@ def _run(
             for f, a in zip(frames, arrivals, strict=True):
                 k = numbering.number(float(a))
                 if k is not None and (config.frames is None or k < config.frames):
-                    numbering.pending.append((k, float(a), f.pixels, f.ta))
+                    numbering.pending.append((k, float(a), f.pixels, f.ta, f.raw_words))
         # Label what the status lines already cover (exposures placed by index).
         if numbering.pending and recent and numbering.t_ref is not None:
             latest = recent[-1].ms / 1000
@@ -492,6 +507,11 @@ def _append(
         timestamp_ns=host_at_run
         + np.rint(((idx + 1) * period + lat.transfer_s) * 1e9).astype(np.int64),
         sensor_temp=np.array([p[3] for p in ready]),
+        raw_words=(
+            np.stack([p[4] for p in ready])  # type: ignore[misc]
+            if all(p[4] is not None for p in ready)
+            else None
+        ),
         speed_dps=labels.speed_dps,
         angle_deg=labels.angle_deg,
         segment_id=np.where(labels.segment_id >= 0, labels.segment_id + first_segment, -1).astype(
