@@ -326,3 +326,40 @@ def test_raw_words_round_trip_through_a_shard_and_a_gy_dataset_has_none(tmp_path
     assert "eeprom" not in Manifest.read(tmp_path).sensor.to_dict()  # as before bare sensors
     with pytest.raises(DatasetError, match="not recorded from a bare"):
         load_raw(tmp_path, "lab-01")
+
+
+def test_live_and_rig_check_take_the_bare_sensor() -> None:
+    from thermal_odometry_cli.rig.check import CheckConfig, check
+
+    with EmulatedRig(RigWorld("lab", 0, 1), speedup=4, camera_kind="i2c") as rig:
+        r = CliRunner().invoke(
+            main, ["live", "--camera", rig.camera_path, "--baseline", "--frames", "12", "--json"]
+        )
+        result = check(CheckConfig(camera=rig.camera_path, servo=rig.servo_path))
+    assert r.exit_code == 0, r.output
+    lines = [json.loads(line) for line in r.stdout.splitlines()]
+    assert lines[-1]["summary"]["frames"] == 12
+    assert [x["speed_dps"] is None for x in lines[:3]] == [True, True, False]
+    assert result.baud is None and 0 < result.mean_c < 60 and result.moved_deg > 25
+
+
+def test_rig_sim_serves_the_bare_sensor(tmp_path: Path) -> None:
+    import subprocess
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "thermal_odometry_cli", "rig", "sim", "--camera-kind", "i2c",
+         "--dir", str(tmp_path), "--for", "20", "--speedup", "4"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline().strip()
+        assert line == f"camera: i2c:{tmp_path / 'camera'}"
+        deadline = time.monotonic() + 10
+        while not (tmp_path / "camera").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with MLX90640Camera(line.removeprefix("camera: ")) as cam:
+            assert len(cam.frames(3)) == 3
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
