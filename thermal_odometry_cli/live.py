@@ -573,22 +573,9 @@ def _camera_alone(
 
 
 def _reconnect(camera: Any, config: LiveConfig) -> None:
-    from thermal_odometry_cli.rig.camera import CameraError
+    from thermal_odometry_cli.rig.sources import reopen
 
-    camera.close()
-    deadline = time.monotonic() + config.reconnect_s
-    delay = 0.05
-    while time.monotonic() < deadline:
-        time.sleep(delay)
-        try:
-            camera.open()
-            return
-        except CameraError:
-            delay = min(delay * 2, 1.0)
-    raise CameraError(
-        f"the camera on {config.camera} vanished and did not come back within "
-        f"{config.reconnect_s:g} s"
-    )
+    reopen(camera, config.reconnect_s)
 
 
 def _on_the_rig(

@@ -30,7 +30,7 @@ from thermal_odometry_cli.rig.camera import CameraError
 from thermal_odometry_cli.rig.labels import Latency, StatusArrays, label_frames, status_arrays
 from thermal_odometry_cli.rig.mlx_i2c import BARE_BOARD, MLX90640Camera
 from thermal_odometry_cli.rig.servo import ServoController, ServoError, Status
-from thermal_odometry_cli.rig.sources import Camera, camera_for
+from thermal_odometry_cli.rig.sources import Camera, camera_for, reopen
 from thermal_odometry_cli.rig.sweep import DEFAULT_SPEEDS, SweepPlan, parse_speeds
 
 log = logging.getLogger(__name__)
@@ -559,18 +559,4 @@ def _next_segment(config: RecordConfig, writer: AcquisitionWriter) -> int:
 
 
 def _reconnect(camera: Camera, config: RecordConfig) -> None:
-    """Reopen a camera that vanished, backing off, until ``reconnect_s`` runs out."""
-    camera.close()
-    deadline = time.monotonic() + config.reconnect_s
-    delay = 0.05
-    while time.monotonic() < deadline:
-        time.sleep(delay)
-        try:
-            camera.open()
-            return
-        except CameraError:
-            delay = min(delay * 2, 1.0)
-    raise CameraError(
-        f"the camera on {config.camera} vanished and did not come back within "
-        f"{config.reconnect_s:g} s; the frames so far are saved: continue with --resume"
-    )
+    reopen(camera, config.reconnect_s, "the frames so far are saved: continue with --resume")

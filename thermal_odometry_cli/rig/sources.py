@@ -9,9 +9,10 @@ centi-degC, the same orientation) through the same calls (``open``, ``close``,
 
 from __future__ import annotations
 
+import time
 from typing import TypeAlias
 
-from thermal_odometry_cli.rig.camera import GYCamera
+from thermal_odometry_cli.rig.camera import CameraError, GYCamera
 from thermal_odometry_cli.rig.i2c import is_i2c
 from thermal_odometry_cli.rig.mlx_i2c import MLX90640Camera
 
@@ -32,3 +33,26 @@ def camera_for(
     if is_i2c(name):
         return MLX90640Camera(name, refresh_hz=refresh_hz, eeprom_sha256=eeprom_sha256)
     return GYCamera(name, baud)
+
+
+def reopen(camera: Camera, within_s: float, then: str = "") -> None:
+    """Reopen a camera that vanished (unplugged, the bus gone), backing off from 50 ms to
+    1 s between tries, until ``within_s`` runs out.
+
+    Raises:
+        CameraError: it did not come back (``then``: what the caller says next).
+    """
+    camera.close()
+    deadline = time.monotonic() + within_s
+    delay = 0.05
+    while time.monotonic() < deadline:
+        time.sleep(delay)
+        try:
+            camera.open()
+            return
+        except CameraError:
+            delay = min(delay * 2, 1.0)
+    raise CameraError(
+        f"the camera on {camera.url} vanished and did not come back within {within_s:g} s"
+        + (f"; {then}" if then else "")
+    )

@@ -292,6 +292,9 @@ class EmulatedRig:
         if self.firmware is not None:
             self.firmware.t0 = self._t0
             self.firmware.start()
+        if self._i2c is not None:  # on the bus before start() returns, as a powered sensor is
+            self.i2c_sensor._origin = self.now()  # type: ignore[union-attr]
+            self._i2c.plug()
         camera = self._run_camera if self._i2c is None else self._run_i2c
         for target in (camera,) + ((self._run_servo,) if self._servo else ()):
             t = threading.Thread(
@@ -415,8 +418,6 @@ class EmulatedRig:
     def _run_i2c(self) -> None:
         """The bare sensor answers on the bus by itself; this only unplugs and replugs it."""
         assert self._i2c is not None
-        self.i2c_sensor._origin = self.now()  # type: ignore[union-attr]  # powered on now
-        self._i2c.plug()
         f = self.faults
         while f.camera_unplug_at is not None:
             if not self._sleep_until(f.camera_unplug_at):
