@@ -144,6 +144,9 @@ def test_the_ray_backend_gives_the_local_results_table(
         assert r.keys() == lo.keys()
         assert r.pop("model") == lo.pop("model") == "paper"
         for key in r:
+            if "" in (r[key], lo[key]):  # `--edge`'s columns, empty without it
+                assert r[key] == lo[key], key
+                continue
             assert float(r[key]) == pytest.approx(float(lo[key]), rel=1e-6), key
 
 
