@@ -293,7 +293,8 @@ class EmulatedRig:
             self.firmware.t0 = self._t0
             self.firmware.start()
         if self._i2c is not None:  # on the bus before start() returns, as a powered sensor is
-            self.i2c_sensor._origin = self.now()  # type: ignore[union-attr]
+            assert self.i2c_sensor is not None
+            self.i2c_sensor.power_on()
             self._i2c.plug()
         camera = self._run_camera if self._i2c is None else self._run_i2c
         for target in (camera,) + ((self._run_servo,) if self._servo else ()):

@@ -105,12 +105,16 @@ class EmulatedMLX90640:
         self.ram = np.zeros(melexis.RAM_WORDS, np.uint16)
         self.subpages_measured = 0
         self._lock = threading.Lock()
-        self._origin = (
-            0.0  # measurement cycle origin, on the clock (a new refresh rate restarts it)
-        )
+        # The measurement cycle's origin on the clock (a new refresh rate restarts it).
+        self._origin = 0.0
         self._next = 0  # the next subpage to complete, counted from the origin
         self._frame: tuple[int, np.ndarray, float] | None = None
         self.eeprom_reads = 0
+
+    def power_on(self) -> None:
+        """Start measuring now (the first subpage ends one period from now)."""
+        with self._lock:
+            self._origin, self._next, self._frame = self.clock(), 0, None
 
     @property
     def refresh_hz(self) -> float:
