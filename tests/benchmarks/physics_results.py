@@ -98,6 +98,18 @@ ESTIMATORS = (
 )
 
 
+def _estimators(
+    by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]],
+) -> list[tuple[str, str, str]]:
+    """:data:`ESTIMATORS`, then every other kind of model run found (a recipe with
+    ``--model-option`` or ``--every-frame``), named by its kind."""
+    known = {kind for _, kind, _ in ESTIMATORS}
+    extra = sorted({k for rows in by_physics.values() for k in rows} - known)
+    models = [e for e in ESTIMATORS if e[2] == "cnn"]
+    baselines = [e for e in ESTIMATORS if e[2] != "cnn"]
+    return models + [(k, k, "cnn") for k in extra] + baselines
+
+
 def report(folders: list[Path]) -> None:
     """The summary tables of docs/results.md from ``physics_results`` output folders."""
     by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]] = {}
@@ -106,7 +118,9 @@ def report(folders: list[Path]) -> None:
         physics = next(iter(next(iter(rows.values())).values()))["physics"]
         by_physics[physics] = rows
     envs = ("lab", "dining", "kitchen", "garden")
-    shown = [e for e in ESTIMATORS if any(e[1] in rows for rows in by_physics.values())]
+    shown = [
+        e for e in _estimators(by_physics) if any(e[1] in rows for rows in by_physics.values())
+    ]
     print("| held out | physics | " + " | ".join(name for name, _, _ in shown) + " |")
     print("|---|---|" + "---|" * len(shown))
     for env in envs:
@@ -126,7 +140,7 @@ def report(folders: list[Path]) -> None:
     print("| physics | estimator | " + " | ".join(f"{v}" for v in range(20, 201, 20)) + " |")
     print("|---|---|" + "---|" * 10)
     for physics, rows in by_physics.items():
-        for name, kind, key in ESTIMATORS:
+        for name, kind, key in _estimators(by_physics):
             garden = [r for r in rows.get(kind, {}).values() if r["held_out"].startswith("garden")]
             if not garden or not garden[0].get(key):
                 continue
@@ -157,7 +171,7 @@ def efficiency(by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]]) -> N
     for group, test in (("garden", lambda h: h.startswith("garden")), ("indoor", None)):
         rows_out = []
         for physics, rows in by_physics.items():
-            for name, kind, key in ESTIMATORS:
+            for name, kind, key in _estimators(by_physics):
                 # the baseline is evaluated beside every model: any row of the fold has it
                 pool = rows.get(kind, {}) if key == "cnn" else _by_fold(rows, key)
                 sel = [
