@@ -128,10 +128,6 @@ class MLX90640Camera:
         return min(0.002, 0.1 / self.refresh_hz)
 
     @property
-    def parser(self) -> MLX90640Camera:  # the GY camera's ``camera.parser.stats``
-        return self
-
-    @property
     def transfer_s(self) -> float:
         """From the end of a subpage's measurement to the time a frame is stamped with:
         the moment the data-ready bit is seen, half a poll interval late on average (the

@@ -93,12 +93,13 @@ class EmulatedMLX90640:
     ) -> None:
         self.scene = scene
         self.clock = clock
-        self.eeprom = np.array(vendor_eeprom() if eeprom is None else eeprom, dtype=np.uint16)
+        clean = np.array(vendor_eeprom() if eeprom is None else eeprom, dtype=np.uint16)
+        self.eeprom = clean.copy()  # what the bus reads: faults may corrupt it
         self.faults = faults or I2CFaults()
         if self.faults.eeprom_word is not None:
             i, v = self.faults.eeprom_word
             self.eeprom[i] = v
-        self.cal = melexis.extract_parameters(vendor_eeprom() if eeprom is None else eeprom)
+        self.cal = melexis.extract_parameters(clean)  # the sensor's own calibration
         self.address = address
         self.control = melexis.CTRL_DEFAULT
         self.status = 0x0010  # overwrite enabled, nothing measured yet
