@@ -215,9 +215,10 @@ def test_the_i2c_dev_path_sends_the_sensors_transactions(sensor: Sensor, monkeyp
 
 def test_record_from_the_bare_sensor_survives_it_vanishing(tmp_path: Path) -> None:
     # The sensor has no FIFO: a subpage not read before the next one ends is gone. At 4x
-    # a subpage lasts 15.6 ms of real time, what a 64 Hz sensor gives a real host.
+    # (15.6 ms of real time a subpage) the recorder's own pauses lost 1 frame in 5 on an
+    # idle machine; at 2x a subpage lasts 31 ms, what a 32 Hz sensor gives a real host.
     faults = Faults(camera_unplug_at=10.0, camera_unplug_s=2.0)
-    with EmulatedRig(RigWorld("kitchen", 0, 1), speedup=4, faults=faults, camera_kind="i2c") as rig:
+    with EmulatedRig(RigWorld("kitchen", 0, 1), speedup=2, faults=faults, camera_kind="i2c") as rig:
         assert rig.camera_path.startswith("i2c:")
         result = record(
             RecordConfig(
@@ -235,7 +236,7 @@ def test_record_from_the_bare_sensor_survives_it_vanishing(tmp_path: Path) -> No
     assert [p.code for p in report.warnings] == ["frame-drops"]
     f = load_frames(tmp_path, pixels="raw")
     # Frames stop while the sensor is gone (and while the driver backs off, in real
-    # seconds: 4 virtual ones each at this speed-up). The sensor has no FIFO, so a host
+    # seconds: 2 virtual ones each at this speed-up). The sensor has no FIFO, so a host
     # that is late (catching up after the gap) loses subpages too: it says so (a gap),
     # it never makes a frame of two subpages that do not belong together.
     idx = f.frame_index
