@@ -42,6 +42,31 @@ def test_corr_costs_at_most_the_paper_cnn_at_nf3_nr1() -> None:
     assert macs <= PAPER_MACS_NF3_NR1
 
 
+def test_the_pair_head_reads_each_pair_alone_and_averages_them() -> None:
+    """With ``pair_head`` the MLP reads one pair's surfaces at a time: a window is the mean
+    of what its pairs read alone (so an acceleration, whose pairs moved by different
+    amounts, reads as their mean), and it costs what the MLP costs per pair."""
+    torch.manual_seed(4)
+    m = build_model("corr", 3, 1, options={"pair_head": 1})
+    assert isinstance(m, MotionCorrNet) and m.pair_head
+    with torch.no_grad():
+        for p in m.head.parameters():
+            p.normal_()
+        x = torch.randn(6, 3, 24, 32)
+        c = m.surfaces(x)  # (B, 2 pairs, ...)
+        alone = [m.read(c[:, i : i + 1]) for i in range(2)]
+        assert not torch.allclose(alone[0], alone[1])
+        assert torch.allclose(m.read(c), (alone[0] + alone[1]) / 2, atol=1e-6)
+        assert torch.allclose(m(x.flip(m.mirror)), -m(x), atol=1e-5 * float(m(x).abs().max()))
+    per_pair = m.n_regions * m.n_shifts
+    assert m.n_inputs == per_pair
+    joint = build_model("corr", 3, 1)
+    assert isinstance(joint, MotionCorrNet) and joint.n_inputs == 2 * per_pair
+    # the head runs for both pairs (and both mirrors): 2 x 2 x (in x 32 + 32 x 32 + 32)
+    head = 4 * (per_pair * 32 + 32 * 32 + 32)
+    assert count_macs(m) == m.extra_macs() + head <= PAPER_MACS_NF3_NR1
+
+
 def test_fft_macs_counts_a_real_fft_as_half_a_complex_one() -> None:
     # 64 real points: a 32-point complex FFT, 16 * log2(32) = 80 complex multiplies (320 real),
     # plus 32 twiddles of the split (128 real)
@@ -172,7 +197,7 @@ def test_todo_train_and_eval_take_a_model(corr_run: Path, tiny_with_folds: Path)
     d = json.loads(out.output)
     assert (d["architecture"], d["macs"]) == ("corr", count_macs(build_model("corr", 3, 1)))
     bad = CliRunner().invoke(main, ["train", "--model", "resnet", "--data", str(tiny_with_folds)])
-    assert bad.exit_code == 2 and "'resnet' is not one of 'paper', 'corr'" in bad.output
+    assert bad.exit_code == 2 and "'resnet' is not one of 'paper', 'corr', 'shift'" in bad.output
     both = CliRunner().invoke(
         main,
         ["eval", "--fold", "1", "--model", "corr", "--run", str(corr_run), "--data", "x"],

@@ -179,7 +179,7 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     pred = est.predict_windows(w.x)
     s = manifest.sensor
     bound = window_bounds(data, frames, w.start, nf)
-    label = "cnn" if est.name in ("cnn", "corr") else est.name
+    label = "cnn" if est.name in ("cnn", "corr", "shift") else est.name
     fields = _metrics(data, manifest, f, nf, nr, est.params, label, w.y, pred, bound)
     allw = _all_windows(frames, nf, est.input_nr)
     speeds = est.predict_windows(allw.x)

@@ -24,7 +24,12 @@ It is a learned phase correlation:
    image by different amounts in different parts of it (docs/simulator.md).
 3. **Reading the speed.** Each region's surface becomes a distribution over
    shifts (a softmax, its sharpness learned); a small MLP ``h`` reads all of
-   them. The output is ``(h(p) - h(M p)) / 2``, where ``M p`` is the surface
+   them. With ``pair_head``, ``h`` reads one pair of consecutive frames at a
+   time (the same weights for every pair) and the pairs' speeds are averaged:
+   a window whose pairs moved by different amounts (an acceleration, a
+   reversal, which the constant-speed training segments never show) then
+   reads as the mean of what each pair shows, not as a combination of
+   surfaces the MLP never saw. The output is ``(h(p) - h(M p)) / 2``, where ``M p`` is the surface
    of the mirrored window (shifts negated, regions mirrored): so the mirrored
    window gives exactly the negated speed, by construction, trained or not.
 
@@ -78,6 +83,8 @@ class MotionCorrNet(nn.Module):
             16 px at full resolution).
         bands: Row bands and column bands (each region's surface is its own).
         hidden: Width of the MLP that reads the surfaces.
+        pair_head: The MLP reads each pair of consecutive frames alone, and the
+            pairs' speeds are averaged (False: it reads all pairs at once).
     """
 
     masks: torch.Tensor
@@ -96,6 +103,7 @@ class MotionCorrNet(nn.Module):
         max_shift: int | None = None,
         bands: tuple[int, int] = (3, 2),
         hidden: int = 32,
+        pair_head: bool = False,
     ) -> None:
         super().__init__()
         self.nf, self.nr, self.reading_pattern = nf, nr, reading_pattern
@@ -131,7 +139,8 @@ class MotionCorrNet(nn.Module):
             self.register_buffer(name, torch.from_numpy(mat.astype(np.float32)), persistent=False)
         self.n_shifts = 3 * (2 * self.max_shift + 1)
         self.n_regions = self.n_masks * self.row_bands
-        self.n_inputs = (nf - 1) * self.n_regions * self.n_shifts
+        self.pair_head = pair_head
+        self.n_inputs = (1 if pair_head else nf - 1) * self.n_regions * self.n_shifts
         self.head = nn.Sequential(
             nn.Linear(self.n_inputs, hidden),
             nn.ReLU(),
@@ -144,7 +153,21 @@ class MotionCorrNet(nn.Module):
         """(B, nf, H, W) -> (B, nf - 1, masks, row bands, 3, S): each region's whitened
         correlation against vertical offset (-1, 0, 1) and horizontal shift."""
         if self.real_arithmetic:
-            return self._real_surfaces(x)
+            re, im = self._real_spectra(x)
+            out: torch.Tensor = re @ self.idft_cos + im @ self.idft_sin
+            return out
+        corr = torch.fft.irfft(self._complex_spectra(x), n=self.n_fft)
+        return corr[..., self.lags]  # type: ignore[no-any-return]
+
+    def spectra(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, nf, H, W) -> the real and imaginary parts, (B, nf - 1, masks, row bands, 3,
+        K), of the whitened cross spectra whose inverse is :meth:`surfaces`."""
+        if self.real_arithmetic:
+            return self._real_spectra(x)
+        white = self._complex_spectra(x)
+        return white.real, white.imag
+
+    def _complex_spectra(self, x: torch.Tensor) -> torch.Tensor:
         x = x.float()
         spec = torch.fft.rfft(x[:, 1:], n=self.n_fft)  # (B, P, H, K): each pair's later frame
         masked = torch.fft.rfft(x[:, :-1, None] * self.masks, n=self.n_fft)  # (B, P, M, H, K)
@@ -161,22 +184,19 @@ class MotionCorrNet(nn.Module):
         mag = cross.abs()
         floor = WHITEN_EPS * mag.mean(-1, keepdim=True) + 1e-12
         beta = torch.sigmoid(self.whitening)  # 1: phase correlation, 0: plain correlation
-        white = cross * (mag + floor) ** -beta * self.spectral_gain
+        white: torch.Tensor = cross * (mag + floor) ** -beta * self.spectral_gain
         # each region's surfaces (3 offsets) scaled to unit energy over all shifts (Parseval):
         # they do not grow with the scene's contrast, whatever the whitening
         energy = (white.abs() ** 2).sum((-1, -2), keepdim=True)
-        white = white / torch.sqrt(energy / self.n_fft + 1e-12)
-        corr = torch.fft.irfft(white, n=self.n_fft)
-        out: torch.Tensor = corr[..., self.lags]
-        return out  # (B, P, masks, row bands, 3, S)
+        return white / torch.sqrt(energy / self.n_fft + 1e-12)  # (B, P, masks, bands, 3, K)
 
-    def _real_surfaces(self, x: torch.Tensor) -> torch.Tensor:
-        """:meth:`surfaces` in real arithmetic: the FFTs as products with the DFT's cosine
+    def _real_spectra(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`spectra` in real arithmetic: the FFTs as products with the DFT's cosine
         and sine matrices, each complex product as four real ones. The same numbers (to
         float32 rounding), in operations that ONNX and its runtimes have (no complex
         tensors, no FFT): the form :mod:`thermal_odometry_cli.export` exports."""
         x = x.float()
-        cos, sin, icos, isin = self.dft_cos, self.dft_sin, self.idft_cos, self.idft_sin
+        cos, sin = self.dft_cos, self.dft_sin
         later = functional.pad(x[:, 1:], (0, 0, 1, 1))  # rows -1 and H are zero
         lre, lim = later @ cos, later @ sin  # (B, P, H + 2, K)
         masked = x[:, :-1, None] * self.masks  # (B, P, M, H, W)
@@ -201,8 +221,7 @@ class MotionCorrNet(nn.Module):
         gain = (mag + floor) ** -torch.sigmoid(self.whitening) * self.spectral_gain
         energy = (power * gain * gain).sum((-1, -2), keepdim=True)
         norm = gain / torch.sqrt(energy / self.n_fft + 1e-12)
-        out: torch.Tensor = (re * norm) @ icos + (im * norm) @ isin
-        return out  # (B, P, masks, row bands, 3, S)
+        return re * norm, im * norm  # (B, P, masks, row bands, 3, K)
 
     def _dft_matrices(self) -> tuple[np.ndarray, ...]:
         """The real FFT of a row zero-padded to ``n_fft`` as (W, K) cosine and sine
@@ -230,10 +249,13 @@ class MotionCorrNet(nn.Module):
 
     def read(self, c: torch.Tensor) -> torch.Tensor:
         """(B, P, masks, row bands, 3, S) -> (B,): the head on each region's distribution
-        over shifts."""
-        b = c.shape[0]
-        logits = c.reshape(b, -1, self.n_shifts) * self.log_sharpness.exp()
-        return self.head(torch.softmax(logits, -1).reshape(b, -1)).squeeze(-1)  # type: ignore[no-any-return]
+        over shifts (each pair's alone, then averaged, with ``pair_head``)."""
+        b, p = c.shape[:2]
+        logits = c.reshape(b, p, -1, self.n_shifts) * self.log_sharpness.exp()
+        dist = torch.softmax(logits, -1)
+        if self.pair_head:
+            return self.head(dist.reshape(b, p, -1)).squeeze(-1).mean(-1)  # type: ignore[no-any-return]
+        return self.head(dist.reshape(b, -1)).squeeze(-1)  # type: ignore[no-any-return]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, nf, H, W) -> (B,) predicted speed / 200 (odd under the mirror, exactly)."""

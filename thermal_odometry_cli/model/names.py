@@ -11,6 +11,9 @@ MODELS: dict[str, str] = {
     "paper": "the paper's 4-layer CNN (2 convolutions, 3 fully connected layers)",
     "corr": "a learned phase correlation of consecutive frames per image region and "
     "subpage, read by a small MLP; odd under the mirror by construction (docs/training.md)",
+    "shift": "a learned least-squares measurement of each subpage's displacement between "
+    "consecutive frames, and a learned confidence-weighted mean of them; linear in the "
+    "motion, odd under the mirror by construction (docs/training.md)",
 }
 
 
@@ -32,6 +35,21 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
         "hidden": ModelOption(32, 4, 512, "width of the MLP that reads the surfaces"),
         "row_bands": ModelOption(3, 1, 24, "bands of rows, each with its own surfaces"),
         "col_bands": ModelOption(2, 1, 32, "bands of columns, each with its own surfaces"),
+        "pair_head": ModelOption(
+            0,
+            0,
+            1,
+            "1: the MLP reads each pair of frames alone and the pairs' speeds are averaged "
+            "(0: one MLP reads all pairs at once)",
+        ),
+    },
+    "shift": {
+        "max_shift": ModelOption(
+            16, 2, 31, "largest horizontal shift read, in full-resolution pixels (/Nr)"
+        ),
+        "hidden": ModelOption(8, 2, 64, "width of the small MLP that rates each minimum"),
+        "row_bands": ModelOption(1, 1, 24, "bands of rows, each with its own displacement"),
+        "col_bands": ModelOption(1, 1, 32, "bands of columns, likewise"),
     },
 }
 

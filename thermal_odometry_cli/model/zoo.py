@@ -23,6 +23,7 @@ from thermal_odometry_cli.model.names import (
     model_problem,
     options_problem,
 )
+from thermal_odometry_cli.model.shift import MotionShiftNet
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "arch", "build_model", "count_macs", "model_problem"]
 
@@ -44,9 +45,9 @@ def build_model(
     problem = model_problem(name) or options_problem(name, options)
     if problem:
         raise ValueError(problem)
-    if name == "corr":
-        o = {k: options.get(k, opt.default) for k, opt in MODEL_OPTIONS["corr"].items()}
-        return MotionCorrNet(
+    o = {k: options.get(k, opt.default) for k, opt in MODEL_OPTIONS[name].items()}
+    if name == "shift":
+        return MotionShiftNet(
             nf,
             nr,
             reading_pattern,
@@ -54,11 +55,23 @@ def build_model(
             bands=(o["row_bands"], o["col_bands"]),
             hidden=o["hidden"],
         )
+    if name == "corr":
+        return MotionCorrNet(
+            nf,
+            nr,
+            reading_pattern,
+            max_shift=math.ceil(o["max_shift"] / nr),
+            bands=(o["row_bands"], o["col_bands"]),
+            hidden=o["hidden"],
+            pair_head=bool(o["pair_head"]),
+        )
     return ThermalOdometryCNN(nf, nr)
 
 
 def architecture_of(model: nn.Module) -> str:
     """The name in :data:`MODELS` of a model :func:`build_model` built."""
+    if isinstance(model, MotionShiftNet):
+        return "shift"
     return "corr" if isinstance(model, MotionCorrNet) else "paper"
 
 

@@ -1,0 +1,163 @@
+"""``todo train --model shift``: the learned least-squares measurement of image motion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_model
+from thermal_odometry_cli.model.shift import MotionShiftNet
+from thermal_odometry_cli.model.zoo import build_model, count_macs
+from thermal_odometry_cli.training.fit import TrainConfig, train
+
+from .test_models import PAPER_MACS_NF3_NR1
+
+
+def _scramble(m: MotionShiftNet, seed: int) -> None:
+    """Random values for every learned number, far from the identity it starts as: the
+    properties below are by construction, not by the starting values."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.copy_(0.3 * torch.randn(p.shape, generator=g))
+        m.taps[0] += 1.0  # a filter that still passes the image
+
+
+def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
+    """A smooth random scene moving ``shift`` px a frame to the right, (1, nf, 24, 32)."""
+    rng = np.random.default_rng(seed)
+    wide = rng.normal(size=(24, 160))
+    k = np.exp(-0.5 * (np.arange(-6, 7) / 1.5) ** 2)
+    wide = np.apply_along_axis(lambda r: np.convolve(r, k / k.sum(), "same"), 1, wide)
+    cols = np.arange(160.0)
+    frames = [
+        np.stack([np.interp(cols[60:92] - t * shift, cols, row) for row in wide]) for t in range(nf)
+    ]
+    return torch.from_numpy(np.stack(frames)[None]).float()
+
+
+@pytest.mark.parametrize("pattern", ["chess", "interleaved"])
+@pytest.mark.parametrize(("nf", "nr", "bands"), [(3, 1, (1, 1)), (3, 1, (3, 2)), (4, 2, (2, 2))])
+def test_shift_gives_the_negated_speed_for_the_mirrored_window_untrained(
+    pattern: str, nf: int, nr: int, bands: tuple[int, int]
+) -> None:
+    m = MotionShiftNet(nf, nr, pattern, bands=bands)
+    _scramble(m, 5)
+    torch.manual_seed(6)
+    from thermal_odometry_cli.model.cnn import input_shape
+
+    x = torch.randn(32, nf, *input_shape(nr))
+    with torch.no_grad():
+        y, mirrored = m(x), m(x.flip(m.mirror))
+    assert y.abs().min() > 1e-4  # not trivially zero
+    torch.testing.assert_close(mirrored, -y, atol=1e-5, rtol=1e-4)
+
+
+def test_shift_costs_at_most_the_paper_cnn_and_its_count_is_the_sum_of_its_steps() -> None:
+    m = build_model("shift", 3, 1)
+    assert isinstance(m, MotionShiftNet)
+    pairs, regions, hidden = 2, m.n_regions, 8
+    # the rating MLP (4 -> hidden -> 1) for every region of every pair, window and mirror
+    mlp = 2 * pairs * regions * (4 * hidden + hidden)
+    by_hand = (
+        3 * 2 * 24 * 32 * 3  # the prefilter: 3 multiplies a pixel, 2 subpage images a frame
+        + pairs * 2 * 24 * 32 * 33 * (2 + 1)  # squared differences, weights, band sums
+        + pairs * regions * 4  # the parabolas
+        + 2 * pairs * regions * 3  # the fusion, window and mirror
+    )
+    assert count_macs(m) == mlp + by_hand <= PAPER_MACS_NF3_NR1
+    # wider searches and more bands cost more, and the count follows them
+    wide = build_model("shift", 3, 1, options={"max_shift": 24, "col_bands": 2})
+    assert count_macs(wide) > count_macs(m)
+
+
+@pytest.mark.parametrize("shift", [-11.0, -4.0, 0.0, 3.0, 13.0])
+def test_shift_measures_the_displacement_of_a_pure_shift(shift: float) -> None:
+    """Every region of both pairs reads the whole-pixel shift it was given, and the
+    untrained model reads its nominal speed: px x 55/32 deg x 8 fps. Within 0.1 px: an
+    odd shift matches each subpage against the other's pixels, completed from their
+    neighbours, and the completion blurs."""
+    m = MotionShiftNet(3, 1)
+    with torch.no_grad():
+        d, feats = m.displacements(_moving(shift))
+        speed = 200 * float(m(_moving(shift)))
+    np.testing.assert_allclose(d.numpy(), shift, atol=0.1)
+    assert (feats[..., 0] < 0.2).all()  # the minimum is far below the typical cost
+    assert speed == pytest.approx(shift * 55 / 32 * 8, abs=0.1 * 55 / 32 * 8)
+
+
+def test_shift_reads_a_sub_pixel_shift_between_whole_pixels() -> None:
+    m = MotionShiftNet(3, 1)
+    with torch.no_grad():
+        d, _ = m.displacements(_moving(5.4))
+    np.testing.assert_allclose(d.numpy(), 5.4, atol=0.2)
+
+
+def test_the_chosen_costs_are_the_search_costs_at_the_minimum_and_its_neighbours() -> None:
+    m = MotionShiftNet(3, 1, bands=(3, 2))
+    _scramble(m, 7)
+    torch.manual_seed(8)
+    img = m.prefilter(m.subpage_images(torch.randn(4, 3, 24, 32)))
+    with torch.no_grad():
+        cost = m.costs(img)
+    at = cost.argmin(-1).clamp(1, m.n_shifts - 2)
+    want = cost.gather(-1, torch.stack([at - 1, at, at + 1], -1))
+    got = m.chosen_costs(img, at)
+    finite = torch.isfinite(want)
+    assert finite[..., 1].all()
+    torch.testing.assert_close(got[finite], want[finite], rtol=1e-4, atol=1e-6)
+
+
+def test_shift_does_not_change_with_the_scene_contrast_or_temperature() -> None:
+    m = MotionShiftNet(3, 1)
+    _scramble(m, 9)
+    with torch.no_grad():
+        m.taps.copy_(torch.tensor([1.0, 0.0, 0.0]))  # an offset passes the identity filter
+    x = _moving(6.0)
+    with torch.no_grad():
+        y = m(x)
+        torch.testing.assert_close(m(4.0 * x), y, rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(m(0.2 * x + 30.0), y, rtol=1e-3, atol=1e-5)
+
+
+def test_the_gradient_reaches_the_filter_the_weights_and_the_fusion() -> None:
+    m = MotionShiftNet(3, 1)
+    x = torch.cat([_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
+    loss = ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum()
+    loss.backward()
+    for name in ("taps", "log_weight", "log_gain", "gain_curve", "locking"):
+        g = getattr(m, name).grad
+        assert g is not None and float(g.abs().sum()) > 0, name
+
+
+@pytest.fixture(scope="module")
+def shift_run(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``shift`` trained 3 epochs on fold 1 of the tiny preset, with augmentation."""
+    runs = tmp_path_factory.mktemp("shift-runs")
+    r = train(
+        TrainConfig(data=tiny_with_folds, runs=runs, fold=1, epochs=3, model="shift", augment=True)
+    )
+    return r.run_dir
+
+
+def test_shift_trained_on_tiny_beats_the_mean_and_mirrors(
+    shift_run: Path, tiny_with_folds: Path
+) -> None:
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import make_windows
+    from thermal_odometry_cli.evaluation.estimators import predict
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
+
+    r = evaluate_model(tiny_with_folds, 1, shift_run / CHECKPOINT_FILE)
+    assert r.architecture == "shift" and r.macs == count_macs(build_model("shift", 3, 1))
+    assert r.rmse < 0.5 * r.rmse_mean_predictor, (r.rmse, r.rmse_mean_predictor)
+    model, scale = load_model(shift_run / CHECKPOINT_FILE)
+    assert isinstance(model, MotionShiftNet)
+    frames = load_frames(tiny_with_folds, acquisitions=list(r.test_acquisitions))
+    w = make_windows(frames, 3, 1)
+    pred = predict(model, scale, w.x)
+    mirrored = predict(model, scale, np.ascontiguousarray(np.flip(w.x, (-2, -1))))
+    np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
