@@ -117,13 +117,16 @@ def test_int8_stays_within_its_tolerance_and_eval_reports_it(
     assert result.model == "onnx-int8" and np.isfinite(result.rmse)
 
 
-def test_corr_exports_and_gives_torchs_numbers(tiny_with_folds: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("model", ["corr", "shift"])
+def test_the_motion_models_export_and_give_torchs_numbers(
+    model: str, tiny_with_folds: Path, tmp_path: Path
+) -> None:
     run = train(
         TrainConfig(
-            data=tiny_with_folds, runs=tmp_path / "runs", fold=1, epochs=1, model="corr", threads=1
+            data=tiny_with_folds, runs=tmp_path / "runs", fold=1, epochs=1, model=model, threads=1
         )
     ).run_dir
-    out = tmp_path / "corr.onnx"
+    out = tmp_path / f"{model}.onnx"
     r = export_onnx(ExportConfig(run=run, out=out, data=tiny_with_folds))
     assert r.max_abs_diff_dps <= FP32_TOLERANCE_DPS
     x, _ = _held_out(tiny_with_folds, 1, 3)

@@ -161,3 +161,19 @@ def test_shift_trained_on_tiny_beats_the_mean_and_mirrors(
     pred = predict(model, scale, w.x)
     mirrored = predict(model, scale, np.ascontiguousarray(np.flip(w.x, (-2, -1))))
     np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
+
+
+@pytest.mark.parametrize("bands", [(1, 1), (3, 2)])
+def test_the_search_costs_are_the_same_without_ffts(bands: tuple[int, int]) -> None:
+    """The exported graph computes every square (ONNX has no real FFT): the same costs."""
+    m = MotionShiftNet(3, 1, bands=bands)
+    _scramble(m, 10)
+    torch.manual_seed(11)
+    with torch.no_grad():
+        img = m.prefilter(m.subpage_images(torch.randn(4, 3, 24, 32)))
+        fft = m.costs(img)
+        m.real_arithmetic = True
+        direct = m.costs(img)
+    # half a 16-column band overlaps at 8 px: the shifts beyond are out, alike in both
+    assert bool(torch.isinf(fft).any()) == (bands[1] > 1)
+    torch.testing.assert_close(direct, fft, rtol=1e-4, atol=1e-5)

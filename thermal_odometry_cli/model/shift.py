@@ -125,6 +125,7 @@ class MotionShiftNet(nn.Module):
         self.log_gain = nn.Parameter(torch.zeros(self.n_regions))
         self.gain_curve = nn.Parameter(torch.zeros(2))  # the gain's change with |d|
         self.gain0 = NOMINAL_DEG_PER_PX * nr * NOMINAL_FPS / OUTPUT_SCALE_DPS
+        self.real_arithmetic = False  # True: the search's costs without FFTs (for export)
 
     def _region(self, j: int, s: int, r: int) -> int:
         return (j * self.n_sub + s) * self.row_bands + r
@@ -195,21 +196,28 @@ class MotionShiftNet(nn.Module):
         bands = self.band_masks  # (J, W)
         banded = self.pixel_weights()[:, None, :] * bands  # (H, J, W): weight x band
         padded = functional.pad(later, (ms, ms))  # (B, P, S, H, N)
-        spec = torch.fft.rfft(padded, n=n)[..., None, :]  # (B, P, S, H, 1, F)
-        spec2 = torch.fft.rfft(padded * padded, n=n)[..., None, :]
-        q = torch.fft.rfft(earlier[..., None, :] * banded, n=n)  # (B, P, S, H, J, F)
-        wq = torch.fft.rfft(banded, n=n)  # (H, J, F)
-        both = (spec2 * wq.conj() - 2 * spec * q.conj()).reshape(b, p, s, r, hb, -1, n // 2 + 1)
-        corr = torch.fft.irfft(both.sum(4), n=n)[..., :k]  # (B, P, S, R, J, shifts)
-        # sum w e^2 over the columns each shift sees: column x is seen at shifts k with
-        # 0 <= x + k - ms < W
+        # column x is seen at shifts k with 0 <= x + k - ms < W
         x_at = (
             torch.arange(w, device=img.device)[None, :]
             + torch.arange(k, device=img.device)[:, None]
         )
         seen = ((x_at >= ms) & (x_at < ms + w)).to(img.dtype)  # (shifts, W)
-        e2 = (earlier[..., None, :] ** 2 * banded).reshape(b, p, s, r, hb, -1, w).sum(4)
-        sums = corr + e2 @ seen.T  # (B, P, S, R, J, shifts)
+        if self.real_arithmetic:  # the squares themselves (ONNX has no real FFT)
+            moved = padded[..., x_at]  # (B, P, S, H, shifts, W): padded[x + k]
+            sq = (earlier[..., None, :] - moved) ** 2 * seen
+            per_row = sq @ banded.transpose(-1, -2)  # (B, P, S, H, shifts, J)
+            sums = per_row.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
+        else:
+            spec = torch.fft.rfft(padded, n=n)[..., None, :]  # (B, P, S, H, 1, F)
+            spec2 = torch.fft.rfft(padded * padded, n=n)[..., None, :]
+            q = torch.fft.rfft(earlier[..., None, :] * banded, n=n)  # (B, P, S, H, J, F)
+            wq = torch.fft.rfft(banded, n=n)  # (H, J, F)
+            both = spec2 * wq.conj() - 2 * spec * q.conj()
+            both = both.reshape(b, p, s, r, hb, -1, n // 2 + 1).sum(4)
+            corr = torch.fft.irfft(both, n=n)[..., :k]  # (B, P, S, R, J, shifts)
+            # and sum w e^2 over the columns each shift sees
+            e2 = (earlier[..., None, :] ** 2 * banded).reshape(b, p, s, r, hb, -1, w).sum(4)
+            sums = corr + e2 @ seen.T  # (B, P, S, R, J, shifts)
         wsum = banded.reshape(r, hb, -1, w).sum(1)  # (R, J, W)
         count = wsum @ seen.T  # (R, J, shifts)
         full = wsum.sum(-1, keepdim=True)  # (R, J, 1)
