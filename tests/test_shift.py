@@ -24,6 +24,8 @@ def _scramble(m: MotionShiftNet, seed: int) -> None:
         for p in m.parameters():
             p.copy_(0.3 * torch.randn(p.shape, generator=g))
         m.taps[0] += 1.0  # a filter that still passes the image
+        if m.warp is not None:
+            m.warp.mul_(0.3)  # a lens that keeps the image in the frame
 
 
 def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
@@ -40,11 +42,14 @@ def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("pattern", ["chess", "interleaved"])
-@pytest.mark.parametrize(("nf", "nr", "bands"), [(3, 1, (1, 1)), (3, 1, (3, 2)), (4, 2, (2, 2))])
+@pytest.mark.parametrize(
+    ("nf", "nr", "bands", "warp"),
+    [(3, 1, (1, 1), False), (3, 1, (1, 1), True), (3, 1, (3, 2), True), (4, 2, (2, 2), False)],
+)
 def test_shift_gives_the_negated_speed_for_the_mirrored_window_untrained(
-    pattern: str, nf: int, nr: int, bands: tuple[int, int]
+    pattern: str, nf: int, nr: int, bands: tuple[int, int], warp: bool
 ) -> None:
-    m = MotionShiftNet(nf, nr, pattern, bands=bands)
+    m = MotionShiftNet(nf, nr, pattern, bands=bands, warp=warp)
     _scramble(m, 5)
     torch.manual_seed(6)
     from thermal_odometry_cli.model.cnn import input_shape
@@ -72,6 +77,9 @@ def test_shift_costs_at_most_the_paper_cnn_and_its_count_is_the_sum_of_its_steps
     # wider searches and more bands cost more, and the count follows them
     wide = build_model("shift", 3, 1, options={"max_shift": 24, "col_bands": 2})
     assert count_macs(wide) > count_macs(m)
+    # the learned lens: 2 per pixel of the 2 subpage images of each of the 3 frames
+    lens = build_model("shift", 3, 1, options={"warp": 1})
+    assert count_macs(lens) == count_macs(m) + 3 * 2 * 24 * 32 * 2
 
 
 @pytest.mark.parametrize("shift", [-11.0, -4.0, 0.0, 3.0, 13.0])
@@ -123,12 +131,12 @@ def test_shift_does_not_change_with_the_scene_contrast_or_temperature() -> None:
         torch.testing.assert_close(m(0.2 * x + 30.0), y, rtol=1e-3, atol=1e-5)
 
 
-def test_the_gradient_reaches_the_filter_the_weights_and_the_fusion() -> None:
-    m = MotionShiftNet(3, 1)
+def test_the_gradient_reaches_the_filter_the_weights_the_lens_and_the_fusion() -> None:
+    m = MotionShiftNet(3, 1, warp=True)
     x = torch.cat([_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
     loss = ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum()
     loss.backward()
-    for name in ("taps", "log_weight", "log_gain", "gain_curve", "locking"):
+    for name in ("taps", "log_weight", "log_gain", "gain_curve", "locking", "warp"):
         g = getattr(m, name).grad
         assert g is not None and float(g.abs().sum()) > 0, name
 
@@ -163,6 +171,36 @@ def test_shift_trained_on_tiny_beats_the_mean_and_mirrors(
     np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
 
 
+def test_the_learned_lens_is_the_identity_until_trained_and_undoes_a_lens() -> None:
+    """A sensor whose equal-angle column j lies at sensor column ``u_j = c + (j - c)(1 +
+    0.1 (t^2 - 1))`` (a rectilinear lens's way: 0.9 px a step in the middle, 1.1 at the
+    edges): a turn moves its edge columns more pixels than its middle, so one
+    displacement fits none exactly. Read through the warp with ``a1 = 0.1``, every
+    column moves alike: the minimum's cost falls and the displacement is the turn's."""
+    x = _moving(4.0)
+    plain, lens = MotionShiftNet(3, 1), MotionShiftNet(3, 1, warp=True)
+    with torch.no_grad():
+        torch.testing.assert_close(lens(x), plain(x))  # a = 0: the image as it is
+    c, turn = 15.5, 4.0
+    j = np.arange(32.0) - c
+    u = c + j * (1 + 0.1 * ((j / c) ** 2 - 1))  # the sensor column of equal-angle column j
+    angle_of_column = np.interp(np.arange(32.0), u, j)  # what each sensor column sees
+    rng = np.random.default_rng(12)
+    k = np.exp(-0.5 * (np.arange(-6, 7) / 1.5) ** 2)
+    wide = np.stack([np.convolve(r, k / k.sum(), "same") for r in rng.normal(size=(24, 160))])
+    cols = np.arange(160.0) - 80
+    frames = np.stack(
+        [np.stack([np.interp(angle_of_column - t * turn, cols, r) for r in wide]) for t in range(3)]
+    )
+    seen = torch.from_numpy(frames[None]).float()
+    with torch.no_grad():
+        d0, f0 = plain.displacements(seen)
+        lens.warp.copy_(torch.tensor([0.1, 0.0]))
+        d1, f1 = lens.displacements(seen)
+    np.testing.assert_allclose(d1.numpy(), turn, atol=0.1)
+    assert (f1[..., 0] < 0.5 * f0[..., 0]).all(), (f0[..., 0], f1[..., 0])
+
+
 @pytest.mark.parametrize("bands", [(1, 1), (3, 2)])
 def test_the_search_costs_are_the_same_without_ffts(bands: tuple[int, int]) -> None:
     """The exported graph computes every square (ONNX has no real FFT): the same costs."""
@@ -177,3 +215,21 @@ def test_the_search_costs_are_the_same_without_ffts(bands: tuple[int, int]) -> N
     # half a 16-column band overlaps at 8 px: the shifts beyond are out, alike in both
     assert bool(torch.isinf(fft).any()) == (bands[1] > 1)
     torch.testing.assert_close(direct, fft, rtol=1e-4, atol=1e-5)
+
+
+def test_with_pair_mean_a_window_reads_the_mean_of_its_pairs_read_alone() -> None:
+    """``pair_mean``: each pair weighs 1 / (nf - 1), so summed over the windows that share
+    it a pair counts once in the heading; and the mirror still negates."""
+    m = MotionShiftNet(4, 1, pair_mean=True)
+    _scramble(m, 13)
+    x = torch.cat([_moving(s, nf=4, seed=i) for i, s in enumerate([2.0, -7.0, 11.0])])
+    x[0, 3] = _moving(9.0, nf=4, seed=5)[0, 3]  # pairs that moved by different amounts
+    with torch.no_grad():
+        d, f = m.displacements(x)
+        alone = torch.stack([m.fuse(d[:, i : i + 1], f[:, i : i + 1]) for i in range(3)], -1)
+        torch.testing.assert_close(m.fuse(d, f), alone.mean(-1))
+        torch.testing.assert_close(m(x.flip(m.mirror)), -m(x), atol=1e-5, rtol=1e-4)
+    joint = MotionShiftNet(4, 1)
+    _scramble(joint, 13)
+    with torch.no_grad():
+        assert not torch.allclose(joint.fuse(d, f), alone.mean(-1))

@@ -50,6 +50,16 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
         "hidden": ModelOption(8, 2, 64, "width of the small MLP that rates each minimum"),
         "row_bands": ModelOption(1, 1, 24, "bands of rows, each with its own displacement"),
         "col_bands": ModelOption(1, 1, 32, "bands of columns, likewise"),
+        "warp": ModelOption(
+            0, 0, 1, "1: a learned lens (a warp of the columns, even about the middle)"
+        ),
+        "pair_mean": ModelOption(
+            0,
+            0,
+            1,
+            "1: every pair of frames weighs alike (the confidences weigh the regions of a "
+            "pair among themselves), so each pair counts once in the heading",
+        ),
     },
 }
 

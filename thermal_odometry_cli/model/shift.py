@@ -59,6 +59,7 @@ NOMINAL_DEG_PER_PX = 55.0 / 32  # the MLX90640's 55 deg lens, 32 columns
 NOMINAL_FPS = 8.0
 OUTPUT_SCALE_DPS = 200.0  # the models' output is speed / 200 (training/fit.py)
 TAPS = 5  # the prefilter's length (odd)
+WARP_TERMS = 2  # the learned lens's even powers of the column's distance from the middle
 LOCKING_TERMS = 2  # sines of the parabola's sub-pixel offset that undo its pull to whole pixels
 
 
@@ -89,6 +90,8 @@ class MotionShiftNet(nn.Module):
         max_shift: int | None = None,
         bands: tuple[int, int] = (1, 1),
         hidden: int = 8,
+        warp: bool = False,
+        pair_mean: bool = False,
     ) -> None:
         super().__init__()
         self.nf, self.nr, self.reading_pattern = nf, nr, reading_pattern
@@ -124,6 +127,11 @@ class MotionShiftNet(nn.Module):
         self.region_bias = nn.Parameter(torch.zeros(self.n_regions))
         self.log_gain = nn.Parameter(torch.zeros(self.n_regions))
         self.gain_curve = nn.Parameter(torch.zeros(2))  # the gain's change with |d|
+        # the learned lens: column j is read at c + (j - c)(1 + a1 (t^2 - 1) + a2 (t^4 - 1))
+        self.warp = nn.Parameter(torch.zeros(WARP_TERMS)) if warp else None
+        # each pair of frames weighs 1 / (nf - 1): summed over the windows that share it, a
+        # pair's displacement then counts once in the heading, whatever the confidences
+        self.pair_mean = pair_mean
         self.gain0 = NOMINAL_DEG_PER_PX * nr * NOMINAL_FPS / OUTPUT_SCALE_DPS
         self.real_arithmetic = False  # True: the search's costs without FFTs (for export)
 
@@ -155,6 +163,28 @@ class MotionShiftNet(nn.Module):
         fill = torch.cat([x[..., 1:2], (left + right) / 2, x[..., -2:-1]], -1)
         m = self.sub_masks
         return x[:, :, None] * m + fill[:, :, None] * (1 - m)
+
+    def resample(self, img: torch.Tensor) -> torch.Tensor:
+        """The learned lens (``warp``): each row read at the columns ``u_j = c + (j - c)(1 +
+        a1 (t^2 - 1) + a2 (t^4 - 1))``, ``c`` the middle column and ``t = (j - c) / c``, by
+        linear interpolation (the gradient reaches ``a`` through the interpolation's
+        weights). A lens whose pitch changes across the image moves its edges by more
+        pixels than its middle; read through the right warp, every column moves alike.
+        The edge columns stay where they are (``t = +-1``), so the warp only
+        redistributes the field of view; even in ``j - c``, it commutes with the mirror.
+        Without ``warp``: the image as it is."""
+        if self.warp is None:
+            return img
+        w = self.w
+        c = (w - 1) / 2
+        j = torch.arange(w, dtype=img.dtype, device=img.device) - c
+        t2 = (j / c) ** 2
+        powers = torch.stack([t2 ** (i + 1) - 1 for i in range(WARP_TERMS)], -1)  # (W, terms)
+        u = (c + j * (1 + powers @ self.warp)).clamp(0, w - 1)
+        lo = u.detach().floor().clamp(max=w - 2)
+        frac = u - lo
+        i0 = lo.long()
+        return img[..., i0] * (1 - frac) + img[..., i0 + 1] * frac
 
     def prefilter(self, img: torch.Tensor) -> torch.Tensor:
         """The learned symmetric filter along the rows (zero beyond the image's edges)."""
@@ -259,7 +289,7 @@ class MotionShiftNet(nn.Module):
         right) and the features of its minimum (best cost / typical cost, curvature /
         typical cost, ``|d| / max_shift``, the fraction of its band still in the image
         after moving ``d``), as (B, pairs, regions) and (B, pairs, regions, 4)."""
-        img = self.prefilter(self.subpage_images(x.float()))
+        img = self.prefilter(self.resample(self.subpage_images(x.float())))
         ms = self.max_shift
         with torch.no_grad():  # the search: no gradient through the choice
             cost = self.costs(img)
@@ -291,7 +321,10 @@ class MotionShiftNet(nn.Module):
     def fuse(self, d: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         """Speed / 200 from displacements (B, P, R) and their features (B, P, R, 4)."""
         logits = self.confidence(feats).squeeze(-1) + self.region_bias
-        w = torch.softmax(logits.reshape(d.shape[0], -1), -1).reshape(d.shape)
+        if self.pair_mean:  # each pair's regions weighted among themselves; pairs alike
+            w = torch.softmax(logits, -1) / d.shape[1]
+        else:
+            w = torch.softmax(logits.reshape(d.shape[0], -1), -1).reshape(d.shape)
         u = d.abs() / self.max_shift
         curve = 1 + self.gain_curve[0] * u + self.gain_curve[1] * u * u  # even in d
         return (w * self.gain0 * self.log_gain.exp() * curve * d).sum((-1, -2))
@@ -304,8 +337,9 @@ class MotionShiftNet(nn.Module):
 
     def extra_macs(self) -> int:
         """Multiply-accumulates per estimate outside ``nn.Linear`` layers (the rating
-        MLP's, run for the window and its mirror, are counted by hooks): the prefilter
-        (one per tap pair and the centre, per pixel of every subpage image), the squared
+        MLP's, run for the window and its mirror, are counted by hooks): the learned
+        lens's interpolation (2 per pixel of every subpage image, with ``warp``), the
+        prefilter (one per tap pair and the centre, per pixel of every subpage image), the squared
         differences (a difference's square and its weight: 2 per pixel and shift, every
         pair and subpage) and their sums by band, the parabolas (4 per region) and the
         fusion (3 per region, twice)."""
@@ -313,7 +347,8 @@ class MotionShiftNet(nn.Module):
         prefilter = self.nf * self.n_sub * pixels * (TAPS // 2 + 1)
         squares = (self.nf - 1) * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
         regions = (self.nf - 1) * self.n_regions
-        return prefilter + squares + regions * 4 + 2 * regions * 3
+        lens = 0 if self.warp is None else self.nf * self.n_sub * pixels * 2
+        return lens + prefilter + squares + regions * 4 + 2 * regions * 3
 
 
 def _f32(a: np.ndarray) -> torch.Tensor:

@@ -54,6 +54,8 @@ def build_model(
             max_shift=math.ceil(o["max_shift"] / nr),
             bands=(o["row_bands"], o["col_bands"]),
             hidden=o["hidden"],
+            warp=bool(o["warp"]),
+            pair_mean=bool(o["pair_mean"]),
         )
     if name == "corr":
         return MotionCorrNet(
