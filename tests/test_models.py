@@ -153,25 +153,33 @@ def test_a_paper_checkpoint_carries_no_model_name(tiny_with_folds: Path, tmp_pat
     assert r.run_dir == tmp_path / "nf3-nr1" / "fold-1"
 
 
-def test_corr_trained_on_tiny_beats_the_mean_and_mirrors(
-    corr_run: Path, tiny_with_folds: Path
-) -> None:
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
-
-    r = evaluate_model(tiny_with_folds, 1, corr_run / CHECKPOINT_FILE)
-    assert r.architecture == "corr" and r.macs == count_macs(build_model("corr", 3, 1))
-    assert r.rmse < 0.5 * r.rmse_mean_predictor, (r.rmse, r.rmse_mean_predictor)
-    # the held-out windows mirrored with the label negated: the negated speeds
+def assert_beats_the_mean_and_mirrors(run: Path, data: Path, name: str) -> torch.nn.Module:
+    """A run of model ``name`` on fold 1 of ``data``: evaluated, half the mean predictor's
+    RMSE or better; its held-out windows mirrored with the label negated give the negated
+    speeds. Returns the trained model."""
     from thermal_odometry_cli.dataset.reader import load_frames
     from thermal_odometry_cli.dataset.windows import make_windows
     from thermal_odometry_cli.evaluation.estimators import predict
+    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
 
-    model, scale = load_model(corr_run / CHECKPOINT_FILE)
-    frames = load_frames(tiny_with_folds, acquisitions=list(r.test_acquisitions))
+    r = evaluate_model(data, 1, run / CHECKPOINT_FILE)
+    assert r.architecture == name and r.macs == count_macs(build_model(name, 3, 1))
+    assert r.rmse < 0.5 * r.rmse_mean_predictor, (r.rmse, r.rmse_mean_predictor)
+    model, scale = load_model(run / CHECKPOINT_FILE)
+    frames = load_frames(data, acquisitions=list(r.test_acquisitions))
     w = make_windows(frames, 3, 1)
     pred = predict(model, scale, w.x)
     mirrored = predict(model, scale, np.ascontiguousarray(np.flip(w.x, (-2, -1))))
     np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
+    return model
+
+
+def test_corr_trained_on_tiny_beats_the_mean_and_mirrors(
+    corr_run: Path, tiny_with_folds: Path
+) -> None:
+    assert isinstance(
+        assert_beats_the_mean_and_mirrors(corr_run, tiny_with_folds, "corr"), MotionCorrNet
+    )
 
 
 def test_todo_train_and_eval_take_a_model(corr_run: Path, tiny_with_folds: Path) -> None:

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_model
 from thermal_odometry_cli.model.shift import MotionShiftNet
 from thermal_odometry_cli.model.zoo import build_model, count_macs
 from thermal_odometry_cli.training.fit import TrainConfig, train
 
-from .test_models import PAPER_MACS_NF3_NR1
+from .test_models import PAPER_MACS_NF3_NR1, assert_beats_the_mean_and_mirrors
 
 
 def _scramble(m: MotionShiftNet, seed: int) -> None:
@@ -154,21 +153,8 @@ def shift_run(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -
 def test_shift_trained_on_tiny_beats_the_mean_and_mirrors(
     shift_run: Path, tiny_with_folds: Path
 ) -> None:
-    from thermal_odometry_cli.dataset.reader import load_frames
-    from thermal_odometry_cli.dataset.windows import make_windows
-    from thermal_odometry_cli.evaluation.estimators import predict
-    from thermal_odometry_cli.evaluation.evaluate import evaluate_model
-
-    r = evaluate_model(tiny_with_folds, 1, shift_run / CHECKPOINT_FILE)
-    assert r.architecture == "shift" and r.macs == count_macs(build_model("shift", 3, 1))
-    assert r.rmse < 0.5 * r.rmse_mean_predictor, (r.rmse, r.rmse_mean_predictor)
-    model, scale = load_model(shift_run / CHECKPOINT_FILE)
+    model = assert_beats_the_mean_and_mirrors(shift_run, tiny_with_folds, "shift")
     assert isinstance(model, MotionShiftNet)
-    frames = load_frames(tiny_with_folds, acquisitions=list(r.test_acquisitions))
-    w = make_windows(frames, 3, 1)
-    pred = predict(model, scale, w.x)
-    mirrored = predict(model, scale, np.ascontiguousarray(np.flip(w.x, (-2, -1))))
-    np.testing.assert_allclose(mirrored, -pred, atol=1e-3)
 
 
 def test_the_learned_lens_is_the_identity_until_trained_and_undoes_a_lens() -> None:
@@ -194,7 +180,7 @@ def test_the_learned_lens_is_the_identity_until_trained_and_undoes_a_lens() -> N
     )
     seen = torch.from_numpy(frames[None]).float()
     with torch.no_grad():
-        d0, f0 = plain.displacements(seen)
+        _, f0 = plain.displacements(seen)
         lens.warp.copy_(torch.tensor([0.1, 0.0]))
         d1, f1 = lens.displacements(seen)
     np.testing.assert_allclose(d1.numpy(), turn, atol=0.1)

@@ -46,28 +46,18 @@ def build_model(
     if problem:
         raise ValueError(problem)
     o = {k: options.get(k, opt.default) for k, opt in MODEL_OPTIONS[name].items()}
+    if name == "paper":
+        return ThermalOdometryCNN(nf, nr)
+    # the motion models' shared settings, then each one's own switches
+    shared: dict[str, Any] = {
+        "max_shift": math.ceil(o["max_shift"] / nr),
+        "bands": (o["row_bands"], o["col_bands"]),
+        "hidden": o["hidden"],
+    }
     if name == "shift":
-        return MotionShiftNet(
-            nf,
-            nr,
-            reading_pattern,
-            max_shift=math.ceil(o["max_shift"] / nr),
-            bands=(o["row_bands"], o["col_bands"]),
-            hidden=o["hidden"],
-            warp=bool(o["warp"]),
-            pair_mean=bool(o["pair_mean"]),
-        )
-    if name == "corr":
-        return MotionCorrNet(
-            nf,
-            nr,
-            reading_pattern,
-            max_shift=math.ceil(o["max_shift"] / nr),
-            bands=(o["row_bands"], o["col_bands"]),
-            hidden=o["hidden"],
-            pair_head=bool(o["pair_head"]),
-        )
-    return ThermalOdometryCNN(nf, nr)
+        switches: dict[str, Any] = {"warp": bool(o["warp"]), "pair_mean": bool(o["pair_mean"])}
+        return MotionShiftNet(nf, nr, reading_pattern, **shared, **switches)
+    return MotionCorrNet(nf, nr, reading_pattern, **shared, pair_head=bool(o["pair_head"]))
 
 
 def architecture_of(model: nn.Module) -> str:
