@@ -25,6 +25,7 @@ from thermal_odometry_cli.evaluation.result import (
     WithBaseline,
 )
 from thermal_odometry_cli.model.checkpoint import TrainingError, fingerprint
+from thermal_odometry_cli.model.names import MODELS
 
 HORIZONS_S = (1.0, 10.0, 60.0)
 CALIBRATED_MODEL = "phase-correlation-calibrated"
@@ -179,7 +180,8 @@ def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
     pred = est.predict_windows(w.x)
     s = manifest.sensor
     bound = window_bounds(data, frames, w.start, nf)
-    label = "cnn" if est.name in ("cnn", "corr", "shift") else est.name
+    # a torch run of any model (named "cnn" for the paper's) fills the model's fields
+    label = "cnn" if est.name == "cnn" or est.name in MODELS else est.name
     fields = _metrics(data, manifest, f, nf, nr, est.params, label, w.y, pred, bound)
     allw = _all_windows(frames, nf, est.input_nr)
     speeds = est.predict_windows(allw.x)

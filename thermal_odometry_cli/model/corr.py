@@ -29,9 +29,10 @@ It is a learned phase correlation:
    a window whose pairs moved by different amounts (an acceleration, a
    reversal, which the constant-speed training segments never show) then
    reads as the mean of what each pair shows, not as a combination of
-   surfaces the MLP never saw. The output is ``(h(p) - h(M p)) / 2``, where ``M p`` is the surface
-   of the mirrored window (shifts negated, regions mirrored): so the mirrored
-   window gives exactly the negated speed, by construction, trained or not.
+   surfaces the MLP never saw. The output is ``(h(p) - h(M p)) / 2``, where
+   ``M p`` is the surface of the mirrored window (shifts negated, regions
+   mirrored): so the mirrored window gives exactly the negated speed, by
+   construction, trained or not.
 
 Its multiply-accumulates per estimate are counted by
 :func:`~thermal_odometry_cli.model.zoo.count_macs` (:meth:`MotionCorrNet.extra_macs`

@@ -80,6 +80,8 @@ class MotionShiftNet(nn.Module):
     band_masks: torch.Tensor
     band_lo: torch.Tensor
     region_of_mirror: torch.Tensor
+    shift_cols: torch.Tensor
+    seen: torch.Tensor
 
     def __init__(
         self,
@@ -118,6 +120,12 @@ class MotionShiftNet(nn.Module):
         lo = [j * width for j in range(self.col_bands) for _ in range(self.n_sub * self.row_bands)]
         self.register_buffer("band_lo", _f32(np.array(lo)), persistent=False)
         self.register_buffer("region_of_mirror", self._mirror_regions(), persistent=False)
+        # shift index k pairs column x with column x + k of the later frame padded by
+        # max_shift either side, which holds a pixel where 0 <= x + k - max_shift < W
+        cols = np.arange(w)[None, :] + np.arange(self.n_shifts)[:, None]  # (shifts, W)
+        self.register_buffer("shift_cols", torch.from_numpy(cols), persistent=False)
+        seen = (cols >= self.max_shift) & (cols < self.max_shift + w)
+        self.register_buffer("seen", _f32(seen), persistent=False)
         taps = torch.zeros(TAPS // 2 + 1)
         taps[0] = 1.0  # the centre tap, then the pairs either side: the identity
         self.taps = nn.Parameter(taps)
@@ -226,14 +234,9 @@ class MotionShiftNet(nn.Module):
         bands = self.band_masks  # (J, W)
         banded = self.pixel_weights()[:, None, :] * bands  # (H, J, W): weight x band
         padded = functional.pad(later, (ms, ms))  # (B, P, S, H, N)
-        # column x is seen at shifts k with 0 <= x + k - ms < W
-        x_at = (
-            torch.arange(w, device=img.device)[None, :]
-            + torch.arange(k, device=img.device)[:, None]
-        )
-        seen = ((x_at >= ms) & (x_at < ms + w)).to(img.dtype)  # (shifts, W)
+        seen = self.seen  # (shifts, W)
         if self.real_arithmetic:  # the squares themselves (ONNX has no real FFT)
-            moved = padded[..., x_at]  # (B, P, S, H, shifts, W): padded[x + k]
+            moved = padded[..., self.shift_cols]  # (B, P, S, H, shifts, W): padded[x + k]
             sq = (earlier[..., None, :] - moved) ** 2 * seen
             per_row = sq @ banded.transpose(-1, -2)  # (B, P, S, H, shifts, J)
             sums = per_row.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
@@ -339,10 +342,10 @@ class MotionShiftNet(nn.Module):
         """Multiply-accumulates per estimate outside ``nn.Linear`` layers (the rating
         MLP's, run for the window and its mirror, are counted by hooks): the learned
         lens's interpolation (2 per pixel of every subpage image, with ``warp``), the
-        prefilter (one per tap pair and the centre, per pixel of every subpage image), the squared
-        differences (a difference's square and its weight: 2 per pixel and shift, every
-        pair and subpage) and their sums by band, the parabolas (4 per region) and the
-        fusion (3 per region, twice)."""
+        prefilter (one per tap pair and the centre, per pixel of every subpage image),
+        the squared differences (a difference's square and its weight: 2 per pixel and
+        shift, every pair and subpage) and their sums by band, the parabolas (4 per
+        region) and the fusion (3 per region, twice)."""
         pixels = self.h * self.w
         prefilter = self.nf * self.n_sub * pixels * (TAPS // 2 + 1)
         squares = (self.nf - 1) * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
