@@ -117,15 +117,22 @@ def test_int8_stays_within_its_tolerance_and_eval_reports_it(
     assert result.model == "onnx-int8" and np.isfinite(result.rmse)
 
 
-@pytest.mark.parametrize("model", ["corr", "shift"])
+@pytest.mark.parametrize(
+    ("model", "options"), [("corr", {}), ("shift", {}), ("shift", {"warp": 2})]
+)
 def test_the_motion_models_export_and_give_torchs_numbers(
-    model: str, tiny_with_folds: Path, tmp_path: Path
+    model: str, options: dict[str, int], tiny_with_folds: Path, tmp_path: Path
 ) -> None:
-    run = train(
-        TrainConfig(
-            data=tiny_with_folds, runs=tmp_path / "runs", fold=1, epochs=1, model=model, threads=1
-        )
-    ).run_dir
+    config = TrainConfig(
+        data=tiny_with_folds,
+        runs=tmp_path / "runs",
+        fold=1,
+        epochs=1,
+        model=model,
+        threads=1,
+        model_options=options,
+    )
+    run = train(config).run_dir
     out = tmp_path / f"{model}.onnx"
     r = export_onnx(ExportConfig(run=run, out=out, data=tiny_with_folds))
     assert r.max_abs_diff_dps <= FP32_TOLERANCE_DPS

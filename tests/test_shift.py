@@ -25,6 +25,8 @@ def _scramble(m: MotionShiftNet, seed: int) -> None:
         m.taps[0] += 1.0  # a filter that still passes the image
         if m.warp is not None:
             m.warp.mul_(0.3)  # a lens that keeps the image in the frame
+        if m.warp_rows is not None:
+            m.warp_rows.mul_(0.3)
 
 
 def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
@@ -43,10 +45,18 @@ def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
 @pytest.mark.parametrize("pattern", ["chess", "interleaved"])
 @pytest.mark.parametrize(
     ("nf", "nr", "bands", "warp"),
-    [(3, 1, (1, 1), False), (3, 1, (1, 1), True), (3, 1, (3, 2), True), (4, 2, (2, 2), False)],
+    [
+        (3, 1, (1, 1), 0),
+        (3, 1, (1, 1), 1),
+        (3, 1, (3, 2), 1),
+        (3, 1, (1, 1), 2),
+        (3, 1, (3, 2), 2),
+        (4, 2, (2, 2), 0),
+        (4, 2, (2, 2), 2),
+    ],
 )
 def test_shift_gives_the_negated_speed_for_the_mirrored_window_untrained(
-    pattern: str, nf: int, nr: int, bands: tuple[int, int], warp: bool
+    pattern: str, nf: int, nr: int, bands: tuple[int, int], warp: int
 ) -> None:
     m = MotionShiftNet(nf, nr, pattern, bands=bands, warp=warp)
     _scramble(m, 5)
@@ -79,6 +89,9 @@ def test_shift_costs_at_most_the_paper_cnn_and_its_count_is_the_sum_of_its_steps
     # the learned lens: 2 per pixel of the 2 subpage images of each of the 3 frames
     lens = build_model("shift", 3, 1, options={"warp": 1})
     assert count_macs(lens) == count_macs(m) + 3 * 2 * 24 * 32 * 2
+    # in both directions: three linear interpolations of 2 each, per pixel
+    lens2 = build_model("shift", 3, 1, options={"warp": 2})
+    assert count_macs(lens2) == count_macs(m) + 3 * 2 * 24 * 32 * 6 <= PAPER_MACS_NF3_NR1
 
 
 @pytest.mark.parametrize("shift", [-11.0, -4.0, 0.0, 3.0, 13.0])
@@ -130,12 +143,15 @@ def test_shift_does_not_change_with_the_scene_contrast_or_temperature() -> None:
         torch.testing.assert_close(m(0.2 * x + 30.0), y, rtol=1e-3, atol=1e-5)
 
 
-def test_the_gradient_reaches_the_filter_the_weights_the_lens_and_the_fusion() -> None:
-    m = MotionShiftNet(3, 1, warp=True)
+@pytest.mark.parametrize("warp", [1, 2])
+def test_the_gradient_reaches_the_filter_the_weights_the_lens_and_the_fusion(warp: int) -> None:
+    m = MotionShiftNet(3, 1, warp=warp)
     x = torch.cat([_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
+    x = x + torch.linspace(0, 1, 24)[:, None] ** 2  # rows differ: the rows' warp matters
     loss = ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum()
     loss.backward()
-    for name in ("taps", "log_weight", "log_gain", "gain_curve", "locking", "warp"):
+    names = ["taps", "log_weight", "log_gain", "gain_curve", "locking", "warp"]
+    for name in names + (["warp_rows"] if warp == 2 else []):
         g = getattr(m, name).grad
         assert g is not None and float(g.abs().sum()) > 0, name
 
@@ -219,3 +235,71 @@ def test_with_pair_mean_a_window_reads_the_mean_of_its_pairs_read_alone() -> Non
     _scramble(joint, 13)
     with torch.no_grad():
         assert not torch.allclose(joint.fuse(d, f), alone.mean(-1))
+
+
+def test_the_lens_in_both_directions_reads_each_pixel_where_its_terms_say() -> None:
+    """``warp=2`` reads pixel ``(i, j)`` at row ``v`` and column ``u`` (worked out here from
+    the formula in :meth:`MotionShiftNet.resample`) by bilinear interpolation, which is
+    exact on an image linear in the row and the column; with its row terms at zero it is
+    ``warp=1``'s lens to the bit."""
+    cols, rows = MotionShiftNet(3, 1, warp=1), MotionShiftNet(3, 1, warp=2)
+    torch.manual_seed(14)
+    x = torch.randn(2, 3, 2, 24, 32)
+    with torch.no_grad():
+        cols.warp.copy_(torch.tensor([0.05, -0.02]))
+        rows.warp.copy_(cols.warp)
+        torch.testing.assert_close(rows.resample(x), cols.resample(x), rtol=0, atol=1e-6)
+        rows.warp_rows.copy_(torch.tensor([-0.01, 0.08, -0.005]))
+        i, j = np.meshgrid(np.arange(24.0), np.arange(32.0), indexing="ij")
+        t, s = (j - 15.5) / 15.5, (i - 11.5) / 11.5
+        u = 15.5 + (j - 15.5) * (1 + 0.05 * (t**2 - 1) - 0.02 * (t**4 - 1) - 0.01 * s**2)
+        v = 11.5 + (i - 11.5) * (1 + 0.08 * t**2 - 0.005 * s**2)
+        inside = (u >= 0) & (u <= 31) & (v >= 0) & (v <= 23)
+        assert inside.mean() > 0.9 and not inside.all()  # the corners read past the edge
+        plane = torch.from_numpy(3.0 * i - 2.0 * j + 1.0).float()
+        got = rows.resample(plane[None, None, None]).squeeze().numpy()
+        np.testing.assert_allclose(got[inside], (3.0 * v - 2.0 * u + 1.0)[inside], atol=1e-4)
+
+
+@pytest.mark.parametrize("pattern", ["chess", "interleaved"])
+def test_the_lens_in_both_directions_undoes_a_lens_that_curves_the_motion(pattern: str) -> None:
+    """A sensor that sees equal-angle pixel ``(i, j)`` at the ``(v, u)`` of a ``warp=2``
+    lens whose row terms bend the rows (a radial distortion's way): a turn moves each
+    pixel along a curve, so the columns' warp alone cannot line two frames up. Read
+    through the lens's own terms, every pixel moves alike: the displacement is the turn's
+    and the minimum's cost falls well below what the columns' warp leaves."""
+    a, rows_terms, turn = [0.06, 0.0], [-0.04, 0.2, 0.0], 5.0
+    i, j = np.meshgrid(np.arange(24.0), np.arange(32.0), indexing="ij")
+
+    def where(ii: np.ndarray, jj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t, s = (jj - 15.5) / 15.5, (ii - 11.5) / 11.5
+        u = 15.5 + (jj - 15.5) * (1 + a[0] * (t**2 - 1) + rows_terms[0] * s**2)
+        v = 11.5 + (ii - 11.5) * (1 + rows_terms[1] * t**2)
+        return v, u
+
+    # each sensor pixel's equal-angle position: the lens inverted by fixed-point steps
+    ei, ej = i.copy(), j.copy()
+    for _ in range(50):
+        v, u = where(ei, ej)
+        ei, ej = ei + (i - v), ej + (j - u)
+    rng = np.random.default_rng(15)
+    freq = rng.uniform(-0.2, 0.2, size=(40, 2))
+    phase = rng.uniform(0, 2 * np.pi, 40)
+
+    def scene(ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        return np.cos(ii[..., None] * freq[:, 0] + jj[..., None] * freq[:, 1] + phase).sum(-1)
+
+    seen = np.stack([scene(ei, ej - k * turn) for k in range(3)])
+    x = torch.from_numpy(seen[None]).float()
+    cols, both = (
+        MotionShiftNet(3, 1, pattern, warp=1),
+        MotionShiftNet(3, 1, pattern, warp=2),
+    )
+    with torch.no_grad():
+        cols.warp.copy_(torch.tensor(a))
+        both.warp.copy_(torch.tensor(a))
+        both.warp_rows.copy_(torch.tensor(rows_terms))
+        _, f1 = cols.displacements(x)
+        d2, f2 = both.displacements(x)
+    np.testing.assert_allclose(d2.numpy(), turn, atol=0.1)
+    assert (f2[..., 0] < 0.5 * f1[..., 0]).all(), (f1[..., 0], f2[..., 0])

@@ -51,7 +51,11 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
         "row_bands": ModelOption(1, 1, 24, "bands of rows, each with its own displacement"),
         "col_bands": ModelOption(1, 1, 32, "bands of columns, likewise"),
         "warp": ModelOption(
-            0, 0, 1, "1: a learned lens (a warp of the columns, even about the middle)"
+            0,
+            0,
+            2,
+            "a learned lens: 1, a warp of the columns, even about the middle; 2, of the "
+            "columns and the rows (a radial distortion's curved motion)",
         ),
         "pair_mean": ModelOption(
             0,

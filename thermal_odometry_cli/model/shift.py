@@ -60,6 +60,8 @@ NOMINAL_FPS = 8.0
 OUTPUT_SCALE_DPS = 200.0  # the models' output is speed / 200 (training/fit.py)
 TAPS = 5  # the prefilter's length (odd)
 WARP_TERMS = 2  # the learned lens's even powers of the column's distance from the middle
+# warp=2 adds the row's: a column term in s^2, and the rows' own warp, in t^2 and s^2
+WARP_2D_TERMS = 3
 LOCKING_TERMS = 2  # sines of the parabola's sub-pixel offset that undo its pull to whole pixels
 
 
@@ -92,7 +94,7 @@ class MotionShiftNet(nn.Module):
         max_shift: int | None = None,
         bands: tuple[int, int] = (1, 1),
         hidden: int = 8,
-        warp: bool = False,
+        warp: int = 0,
         pair_mean: bool = False,
     ) -> None:
         super().__init__()
@@ -136,7 +138,11 @@ class MotionShiftNet(nn.Module):
         self.log_gain = nn.Parameter(torch.zeros(self.n_regions))
         self.gain_curve = nn.Parameter(torch.zeros(2))  # the gain's change with |d|
         # the learned lens: column j is read at c + (j - c)(1 + a1 (t^2 - 1) + a2 (t^4 - 1))
+        # and, with warp=2, row i's terms too (:meth:`resample`)
+        if int(warp) not in (0, 1, 2):
+            raise ValueError(f"warp must be 0, 1 or 2, got {warp!r}")
         self.warp = nn.Parameter(torch.zeros(WARP_TERMS)) if warp else None
+        self.warp_rows = nn.Parameter(torch.zeros(WARP_2D_TERMS)) if int(warp) == 2 else None
         # each pair of frames weighs 1 / (nf - 1): summed over the windows that share it, a
         # pair's displacement then counts once in the heading, whatever the confidences
         self.pair_mean = pair_mean
@@ -180,19 +186,51 @@ class MotionShiftNet(nn.Module):
         pixels than its middle; read through the right warp, every column moves alike.
         The edge columns stay where they are (``t = +-1``), so the warp only
         redistributes the field of view; even in ``j - c``, it commutes with the mirror.
-        Without ``warp``: the image as it is."""
+        Without ``warp``: the image as it is.
+
+        With ``warp=2``, a lens in both directions: a radial distortion moves a
+        column by more towards the top and bottom rows, and a rotation then moves the
+        image along curves, not rows. Pixel ``(i, j)`` is read, bilinearly, at column
+        ``c + (j - c)(1 + a1 (t^2 - 1) + a2 (t^4 - 1) + a3 s^2)`` and row ``r + (i -
+        r)(1 + b1 t^2 + b2 s^2)``, ``r`` the middle row and ``s = (i - r) / r``: the
+        lowest even terms of both coordinates, so it still commutes with the mirror
+        (either flip). Fitted by least squares to the realistic physics' drawn lens
+        (a rectilinear projection, ``k1 = -0.068``), these five terms reproduce its
+        remap to within 0.17 px (docs/training.md)."""
         if self.warp is None:
             return img
-        w = self.w
+        h, w = self.h, self.w
         c = (w - 1) / 2
         j = torch.arange(w, dtype=img.dtype, device=img.device) - c
         t2 = (j / c) ** 2
         powers = torch.stack([t2 ** (i + 1) - 1 for i in range(WARP_TERMS)], -1)  # (W, terms)
-        u = (c + j * (1 + powers @ self.warp)).clamp(0, w - 1)
-        lo = u.detach().floor().clamp(max=w - 2)
-        frac = u - lo
-        i0 = lo.long()
-        return img[..., i0] * (1 - frac) + img[..., i0 + 1] * frac
+        if self.warp_rows is None:
+            u = (c + j * (1 + powers @ self.warp)).clamp(0, w - 1)
+            lo = u.detach().floor().clamp(max=w - 2)
+            frac = u - lo
+            i0 = lo.long()
+            return img[..., i0] * (1 - frac) + img[..., i0 + 1] * frac
+        interleaved = self.subpages and not self.chess
+        if interleaved:  # a subpage's rows alone: its missing rows from the rows either side
+            mid = (img[..., :-2, :] + img[..., 2:, :]) / 2  # at the edges, the one there is
+            fill = torch.cat([img[..., 1:2, :], mid, img[..., -2:-1, :]], -2)
+            img = img * self.sub_masks + fill * (1 - self.sub_masks)
+        r = (h - 1) / 2
+        i = torch.arange(h, dtype=img.dtype, device=img.device)[:, None] - r
+        s2 = (i / r) ** 2  # (H, 1)
+        a3, b1, b2 = self.warp_rows.unbind()
+        u = (c + j * (1 + powers @ self.warp + a3 * s2)).clamp(0, w - 1)  # (H, W)
+        v = (r + i * (1 + b1 * t2 + b2 * s2)).clamp(0, h - 1)
+        ulo = u.detach().floor().clamp(max=w - 2)
+        vlo = v.detach().floor().clamp(max=h - 2)
+        fu, fv = u - ulo, v - vlo
+        at = (vlo * w + ulo).long().reshape(-1)  # each pixel's upper left source
+        # the four sources in one gather along the flattened image
+        four = img.reshape(*img.shape[:-2], h * w)[..., torch.cat([at, at + 1, at + w, at + w + 1])]
+        p00, p01, p10, p11 = four.reshape(*img.shape[:-2], 4, h, w).unbind(-3)
+        top = p00 + fu * (p01 - p00)
+        out = top + fv * (p10 + fu * (p11 - p10) - top)
+        return out * self.sub_masks if interleaved else out
 
     def prefilter(self, img: torch.Tensor) -> torch.Tensor:
         """The learned symmetric filter along the rows (zero beyond the image's edges)."""
@@ -341,7 +379,8 @@ class MotionShiftNet(nn.Module):
     def extra_macs(self) -> int:
         """Multiply-accumulates per estimate outside ``nn.Linear`` layers (the rating
         MLP's, run for the window and its mirror, are counted by hooks): the learned
-        lens's interpolation (2 per pixel of every subpage image, with ``warp``), the
+        lens's interpolation (2 per pixel of every subpage image with ``warp=1``, 6 with
+        ``warp=2``: three linear interpolations of two), the
         prefilter (one per tap pair and the centre, per pixel of every subpage image),
         the squared differences (a difference's square and its weight: 2 per pixel and
         shift, every pair and subpage) and their sums by band, the parabolas (4 per
@@ -350,7 +389,8 @@ class MotionShiftNet(nn.Module):
         prefilter = self.nf * self.n_sub * pixels * (TAPS // 2 + 1)
         squares = (self.nf - 1) * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
         regions = (self.nf - 1) * self.n_regions
-        lens = 0 if self.warp is None else self.nf * self.n_sub * pixels * 2
+        per_pixel = 0 if self.warp is None else 2 if self.warp_rows is None else 6
+        lens = self.nf * self.n_sub * pixels * per_pixel
         return lens + prefilter + squares + regions * 4 + 2 * regions * 3
 
 
