@@ -303,19 +303,3 @@ def test_the_lens_in_both_directions_undoes_a_lens_that_curves_the_motion(patter
         d2, f2 = both.displacements(x)
     np.testing.assert_allclose(d2.numpy(), turn, atol=0.1)
     assert (f2[..., 0] < 0.5 * f1[..., 0]).all(), (f1[..., 0], f2[..., 0])
-
-
-def test_without_learn_filter_the_images_are_compared_as_they_are() -> None:
-    """``learn_filter=0``: the prefilter and the pixel weights get no gradient and stay
-    the identity, while the lens, the confidences and the gain still learn."""
-    m = build_model("shift", 3, 1, options={"warp": 2, "learn_filter": 0})
-    assert isinstance(m, MotionShiftNet)
-    x = torch.cat([_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
-    x = x + torch.linspace(0, 1, 24)[:, None] ** 2
-    ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum().backward()
-    assert m.taps.grad is None and m.log_weight.grad is None
-    for name in ("warp", "warp_rows", "log_gain", "gain_curve", "locking", "region_bias"):
-        g = getattr(m, name).grad
-        assert g is not None and float(g.abs().sum()) > 0, name
-    torch.testing.assert_close(m.prefilter(x), x)
-    torch.testing.assert_close(m.pixel_weights(), torch.ones(24, 32))

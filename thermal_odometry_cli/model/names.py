@@ -64,13 +64,6 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
             "1: every pair of frames weighs alike (the confidences weigh the regions of a "
             "pair among themselves), so each pair counts once in the heading",
         ),
-        "learn_filter": ModelOption(
-            1,
-            0,
-            1,
-            "0: the prefilter and the per-pixel weights stay the identity (the images "
-            "compared as they are, every pixel alike)",
-        ),
     },
 }
 

@@ -76,10 +76,6 @@ class MotionShiftNet(nn.Module):
             16 px at full resolution).
         bands: Row bands and column bands (each region has its own displacement).
         hidden: Width of the small MLP that rates each region's minimum.
-        warp: The learned lens: 0 none, 1 the columns', 2 the columns' and the rows'.
-        pair_mean: Every pair of frames weighs alike.
-        learn_filter: Learn the prefilter and the pixel weights (False: they stay the
-            identity).
     """
 
     sub_masks: torch.Tensor
@@ -100,7 +96,6 @@ class MotionShiftNet(nn.Module):
         hidden: int = 8,
         warp: int = 0,
         pair_mean: bool = False,
-        learn_filter: bool = True,
     ) -> None:
         super().__init__()
         self.nf, self.nr, self.reading_pattern = nf, nr, reading_pattern
@@ -151,11 +146,6 @@ class MotionShiftNet(nn.Module):
         # each pair of frames weighs 1 / (nf - 1): summed over the windows that share it, a
         # pair's displacement then counts once in the heading, whatever the confidences
         self.pair_mean = pair_mean
-        # learn_filter False: the prefilter and the pixel weights stay the identity, so the
-        # search compares the images as they are, every pixel alike (the lens, the
-        # confidences and the gain are still learned)
-        self.taps.requires_grad_(learn_filter)
-        self.log_weight.requires_grad_(learn_filter)
         self.gain0 = NOMINAL_DEG_PER_PX * nr * NOMINAL_FPS / OUTPUT_SCALE_DPS
         self.real_arithmetic = False  # True: the search's costs without FFTs (for export)
 

@@ -55,11 +55,7 @@ def build_model(
         "hidden": o["hidden"],
     }
     if name == "shift":
-        switches: dict[str, Any] = {
-            "warp": int(o["warp"]),
-            "pair_mean": bool(o["pair_mean"]),
-            "learn_filter": bool(o["learn_filter"]),
-        }
+        switches: dict[str, Any] = {"warp": int(o["warp"]), "pair_mean": bool(o["pair_mean"])}
         return MotionShiftNet(nf, nr, reading_pattern, **shared, **switches)
     return MotionCorrNet(nf, nr, reading_pattern, **shared, pair_head=bool(o["pair_head"]))
 
