@@ -76,6 +76,8 @@ class MotionShiftNet(nn.Module):
             16 px at full resolution).
         bands: Row bands and column bands (each region has its own displacement).
         hidden: Width of the small MLP that rates each region's minimum.
+        warp: The learned lens: 0 none, 1 the columns', 2 the columns' and the rows'.
+        pair_mean: Every pair of frames weighs alike.
     """
 
     sub_masks: torch.Tensor
