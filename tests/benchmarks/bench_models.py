@@ -5,7 +5,8 @@ Run on demand (not part of the test suite):
 
     python -m tests.benchmarks.bench_models [--repeats 2000] [--nf 3] [--nr 1]
 
-For each model and each torch thread count (1, 2): ``--repeats`` single-window
+For each model (and ``shift`` with each of its learned lenses) and each torch thread
+count (1, 2): ``--repeats`` single-window
 forward passes under ``torch.inference_mode()`` after a warm-up, models
 alternating so that both see the same machine; the median and the 90th
 percentile. Results go in docs/benchmarks.md.
@@ -32,6 +33,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.manual_seed(0)
     models = {name: build_model(name, args.nf, args.nr).eval() for name in MODELS}
+    # shift's learned lenses cost interpolations the default does not have
+    for warp in (1, 2):
+        shifted = build_model("shift", args.nf, args.nr, options={"warp": warp})
+        models[f"shift warp={warp}"] = shifted.eval()
     x = torch.randn(1, args.nf, *input_shape(args.nr))
     for threads in (1, 2):
         torch.set_num_threads(threads)
@@ -49,7 +54,7 @@ def main() -> None:
             ts = sorted(times[name])
             p90 = ts[int(0.9 * len(ts))]
             print(
-                f"{name:6s} Nf={args.nf} Nr={args.nr} threads {threads}: "
+                f"{name:12s} Nf={args.nf} Nr={args.nr} threads {threads}: "
                 f"{count_parameters(m):,} params, {count_macs(m):,} MACs, batch-1 latency "
                 f"median {statistics.median(ts) * 1e3:.3f} ms, p90 {p90 * 1e3:.3f} ms"
             )
