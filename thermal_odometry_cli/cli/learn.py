@@ -361,7 +361,7 @@ def train(
       todo train --model corr --inner-val --fold 1 --runs runs-select
       todo train --model corr --model-option max_shift=24 --fold 13 --runs runs-wide
       todo train --model shift --augment --fold 13
-      todo train --model shift --model-option warp=2 --augment --inner-val --fold 13 --runs runs-lens
+      todo train --model shift --model-option warp=2 --inner-val --fold 13 --runs runs-lens
       todo train --nf 3 --nr 1 --augment --runs runs-augmented
       todo train --nf 5 --nr 2 --fold 4 --epochs 10
       todo train --nf 3 --nr 1 --resume
