@@ -174,9 +174,7 @@ class MotionShiftNet(nn.Module):
             return x[:, :, None]
         if not self.chess:
             return x[:, :, None] * self.sub_masks
-        left, right = x[..., :-2], x[..., 2:]  # the neighbours of columns 1..W-2
-        # at the edges, the one neighbour there is (as the baseline's _subpage_images)
-        fill = torch.cat([x[..., 1:2], (left + right) / 2, x[..., -2:-1]], -1)
+        fill = _from_neighbours(x, -1)  # as the baseline's _subpage_images
         m = self.sub_masks
         return x[:, :, None] * m + fill[:, :, None] * (1 - m)
 
@@ -214,8 +212,7 @@ class MotionShiftNet(nn.Module):
             return img[..., i0] * (1 - frac) + img[..., i0 + 1] * frac
         interleaved = self.subpages and not self.chess
         if interleaved:  # a subpage's rows alone: its missing rows from the rows either side
-            mid = (img[..., :-2, :] + img[..., 2:, :]) / 2  # at the edges, the one there is
-            fill = torch.cat([img[..., 1:2, :], mid, img[..., -2:-1, :]], -2)
+            fill = _from_neighbours(img, -2)
             img = img * self.sub_masks + fill * (1 - self.sub_masks)
         r = (h - 1) / 2
         i = torch.arange(h, dtype=img.dtype, device=img.device)[:, None] - r
@@ -394,6 +391,14 @@ class MotionShiftNet(nn.Module):
         per_pixel = 0 if self.warp is None else 2 if self.warp_rows is None else 6
         lens = self.nf * self.n_sub * pixels * per_pixel
         return lens + prefilter + squares + regions * 4 + 2 * regions * 3
+
+
+def _from_neighbours(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """Each element replaced by the mean of its two neighbours along ``dim``; at the
+    edges, by the one neighbour there is."""
+    n = x.shape[dim]
+    mid = (x.narrow(dim, 0, n - 2) + x.narrow(dim, 2, n - 2)) / 2
+    return torch.cat([x.narrow(dim, 1, 1), mid, x.narrow(dim, n - 2, 1)], dim)
 
 
 def _f32(a: np.ndarray) -> torch.Tensor:
