@@ -5,7 +5,8 @@ Run on demand (not part of the test suite):
 
     python -m tests.benchmarks.bench_models [--repeats 2000] [--nf 3] [--nr 1]
 
-For each model (and ``shift`` with each of its learned lenses) and each torch thread
+For each model (and ``shift`` with each of its learned lenses, and with ``warp=2`` in
+three row bands) and each torch thread
 count (1, 2): ``--repeats`` single-window
 forward passes under ``torch.inference_mode()`` after a warm-up, models
 alternating so that both see the same machine; the median and the 90th
@@ -33,10 +34,11 @@ def main() -> None:
     args = ap.parse_args()
     torch.manual_seed(0)
     models = {name: build_model(name, args.nf, args.nr).eval() for name in MODELS}
-    # shift's learned lenses cost interpolations the default does not have
-    for warp in (1, 2):
-        shifted = build_model("shift", args.nf, args.nr, options={"warp": warp})
-        models[f"shift warp={warp}"] = shifted.eval()
+    # shift's learned lenses cost interpolations the default does not have; row bands, a
+    # displacement per band (their squared differences are shared)
+    for options in ({"warp": 1}, {"warp": 2}, {"warp": 2, "row_bands": 3}):
+        shifted = build_model("shift", args.nf, args.nr, options=options)
+        models["shift " + " ".join(f"{k}={v}" for k, v in options.items())] = shifted.eval()
     x = torch.randn(1, args.nf, *input_shape(args.nr))
     for threads in (1, 2):
         torch.set_num_threads(threads)

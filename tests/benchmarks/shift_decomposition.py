@@ -17,6 +17,12 @@ On the held-out acquisition's segment windows (Nf=3), the RMSE (deg/s) of:
 - the model's output refitted by the calibrated baseline's robust gain
   (``fit_gain``) on the run's training acquisitions, a real estimate.
 
+With ``--every-frame``, the same estimates at every frame of the held-out acquisition
+(labels from the angle track, accelerations and reversals included): the RMSE inside the
+segments and over the transitions, the transitions' mean error times the sign of the
+speed (negative: too slow), and the heading error after 60 s; and the model with its
+pairs of frames weighed alike at inference (``pair_mean``, trained without it).
+
 And, on each of the run's training acquisitions, the model's best gain: how much the
 scale that turns image motion into degrees differs between environments (parallax:
 near things move more, ``1 + r / D``). A best gain uses the labels it is scored on, so
@@ -30,15 +36,17 @@ import json
 import statistics
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
-from thermal_odometry_cli.dataset.windows import make_windows
+from thermal_odometry_cli.dataset.windows import make_windows, track_speed
 from thermal_odometry_cli.evaluation.baseline import window_speeds
 from thermal_odometry_cli.evaluation.calibration import fit_gain
+from thermal_odometry_cli.evaluation.metrics import window_heading_errors
 from thermal_odometry_cli.evaluation.remap import equal_angle_remap
 from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_model
 from thermal_odometry_cli.model.shift import MotionShiftNet
@@ -59,6 +67,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", type=Path, required=True)
     ap.add_argument("--run", type=Path, required=True, help="a shift run's directory")
     ap.add_argument("--held-out", required=True, help="the run's held-out acquisition")
+    ap.add_argument(
+        "--every-frame", action="store_true", help="also every frame: segments, transitions"
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     model, scale = load_model(args.run / CHECKPOINT_FILE)
@@ -69,29 +80,35 @@ def main(argv: list[str] | None = None) -> None:
     manifest = Manifest.read(args.data)
     s = manifest.sensor
 
-    def read(acq: str, baseline: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        frames = load_frames(args.data, acquisitions=[acq])
-        w = make_windows(frames, 3, 1)
-        x = torch.from_numpy(w.x)
+    remap = equal_angle_remap(_declared_lens(manifest).lens(s.fov_deg))
+
+    def estimates(
+        windows: np.ndarray, pixels: np.ndarray | None, start: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The model's output and its displacements averaged alike (nominal deg/s), and
+        the baseline through the declared lens where ``pixels`` are given."""
+        x = torch.from_numpy(windows)
         x = (x - x.mean((1, 2, 3), keepdim=True)) / scale
         with torch.no_grad():
             out = torch.cat([model(x[i : i + BATCH]) for i in range(0, len(x), BATCH)])
             d = torch.cat(
                 [model.displacements(x[i : i + BATCH])[0] for i in range(0, len(x), BATCH)]
             )
-        assert frames.pixels is not None
-        remap = equal_angle_remap(_declared_lens(manifest).lens(s.fov_deg))
         base = (
-            window_speeds(frames.pixels, w.start, 3, s.fov_deg[0], s.fps, True, remap)
-            if baseline
-            else np.zeros(0)
+            np.zeros(0)
+            if pixels is None
+            else window_speeds(pixels, start, 3, s.fov_deg[0], s.fps, True, remap)
         )
         return (
             200 * out.double().numpy(),
-            d.mean((1, 2)).double().numpy() * model.gain0 * 200,  # nominal deg/s
+            d.mean((1, 2)).double().numpy() * model.gain0 * 200,
             base,
-            w.y.astype(np.float64),
         )
+
+    def read(acq: str, baseline: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        frames = load_frames(args.data, acquisitions=[acq])
+        w = make_windows(frames, 3, 1)
+        return (*estimates(w.x, frames.pixels if baseline else None, w.start), w.y.astype(float))
 
     out, disp, base, y = read(args.held_out, True)
     print(f"{args.held_out} ({len(y)} windows), run {args.run}")
@@ -104,6 +121,8 @@ def main(argv: list[str] | None = None) -> None:
     ):
         g, rmse = _best_gain(e, y)
         print(f"| {name} | {g:.4f} | {rmse:.2f} |")
+    if args.every_frame:
+        _every_frame(args.data, args.held_out, estimates, model, {"disp": disp, "base": base}, y)
     by_env: dict[str, list[float]] = defaultdict(list)
     outputs, labels, groups = [], [], []
     print("\nthe model's best gain on each training acquisition:")
@@ -124,6 +143,52 @@ def main(argv: list[str] | None = None) -> None:
     )
     for env, gains in by_env.items():
         print(f"{env}: median {statistics.median(gains):.4f} ({min(gains):.4f}-{max(gains):.4f})")
+
+
+def _every_frame(
+    data: Path,
+    acq: str,
+    estimates: Any,
+    model: MotionShiftNet,
+    on_segments: dict[str, np.ndarray],
+    y: np.ndarray,
+) -> None:
+    """The table of ``--every-frame``: each estimate at every frame of ``acq``; the
+    averaged displacements and the baseline at the gains that fit ``acq``'s segment
+    windows (``on_segments``, labels ``y``) best."""
+    frames = load_frames(data, acquisitions=[acq])
+    allw = make_windows(frames, 3, 1, segments=False)
+    seg = make_windows(frames, 3, 1)
+    inside = np.isin(allw.start, seg.start)
+    fps = Manifest.read(data).sensor.fps
+    truth = track_speed(frames, allw.start, 3, fps).astype(np.float64)
+    out, disp, base = estimates(allw.x, frames.pixels, allw.start)
+    model.pair_mean, kept = True, model.pair_mean
+    alike = estimates(allw.x, None, allw.start)[0]
+    model.pair_mean = kept
+    gains = {k: _best_gain(v, y)[0] for k, v in on_segments.items()}
+    print(f"\nevery frame of {acq} ({inside.sum()} in segments, {(~inside).sum()} in transitions)")
+    print(
+        "| estimate | segment windows (their labels) | in segments | over transitions "
+        "| transitions: mean error x sign | heading 60 s (deg) |\n|---|---|---|---|---|---|"
+    )
+    angle = frames.angle_deg.astype(np.float64)
+    at = np.searchsorted(allw.start, seg.start)
+    for name, e in (
+        ("the model as trained", out),
+        ("the model, its pairs weighed alike at inference", alike),
+        ("its displacements averaged alike, at their best gain", gains["disp"] * disp),
+        ("the baseline through the declared lens, at its best gain", gains["base"] * base),
+    ):
+        err = e - truth
+        tr = ~inside
+        h = window_heading_errors(angle, 3, allw.start, e, fps, (60.0,))["60s"]
+        print(
+            f"| {name} | {np.sqrt(np.mean((e[at] - seg.y) ** 2)):.2f} "
+            f"| {np.sqrt(np.mean(err[inside] ** 2)):.2f} "
+            f"| {np.sqrt(np.mean(err[tr] ** 2)):.2f} "
+            f"| {np.mean(err[tr] * np.sign(truth[tr])):+.2f} | {h:.1f} |"
+        )
 
 
 if __name__ == "__main__":
