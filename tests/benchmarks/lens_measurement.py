@@ -2,7 +2,7 @@
 acquisition's segment pairs, through no lens, through the declared lens's remap, and
 through what each of ``shift``'s learned lenses can express (docs/training.md).
 
-Run on demand (about 2 minutes on 2 cores):
+Run on demand (about 15 s on 2 cores):
 
     python -m tests.benchmarks.lens_measurement --data paper-real --acquisition garden-01
 
@@ -13,7 +13,8 @@ speed: the RMSE in deg/s, below and from 80 deg/s. The measurements:
 
 - the baseline's phase correlation as it is and through the declared lens's remap
   (``todo baseline``; the remap is the calibrated baseline's);
-- ``shift``'s search (whole-pixel SSD and a parabola, no learned step) on the
+- ``shift``'s own measurement, untrained (whole-pixel SSD and a parabola, every
+  learned step at its start: the identity), on the
   subpage images as they are; through the declared lens's full remap; through its
   columns alone (each pixel's row kept); through its columns averaged over the rows
   (all that ``warp=1`` can express); through ``warp=2``'s five terms fitted by least
@@ -79,22 +80,22 @@ def _five_terms(lens: Lens) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _search(
-    x: torch.Tensor, model: MotionShiftNet, lens: Callable[[torch.Tensor], torch.Tensor]
+    x: torch.Tensor,
+    model: MotionShiftNet,
+    lens: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> np.ndarray:
-    """Each pair's displacement (px): the mean over subpages of the search's minimum and
-    parabola on the subpage images read through ``lens``."""
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(x), BATCH):
-            img = lens(model.subpage_images(x[i : i + BATCH]))
-            cost = model.costs(img)
-            at = cost.argmin(-1).clamp(1, model.n_shifts - 2)
-            y0, y1, y2 = cost.gather(-1, torch.stack([at - 1, at, at + 1], -1)).unbind(-1)
-            bend = y0 - 2 * y1 + y2
-            ok = torch.isfinite(bend) & (bend > 0)
-            frac = torch.where(ok, 0.5 * (y0 - y2) / torch.where(ok, bend, 1.0), 0.0)
-            out.append(((at - model.max_shift) + frac.clamp(-0.5, 0.5)).mean((-1, -2)))
-    return torch.cat(out).double().numpy()
+    """Each pair's displacement (px): the mean over subpages of the untrained model's own
+    measurement (:meth:`MotionShiftNet.displacements`: its search, parabola and
+    prefilter, the last the identity untrained), its subpage images read through
+    ``lens`` in place of its learned lens (None: its own)."""
+    if lens is not None:
+        model.resample = lens  # type: ignore[assignment,method-assign]  # this instance
+    try:
+        with torch.no_grad():
+            d = [model.displacements(x[i : i + BATCH])[0] for i in range(0, len(x), BATCH)]
+    finally:
+        model.__dict__.pop("resample", None)
+    return torch.cat(d).mean((-1, -2)).double().numpy()
 
 
 def _through(remap: Remap) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -133,13 +134,13 @@ def main(argv: list[str] | None = None) -> None:
         "phase correlation, declared remap": consecutive_shifts(
             frames.pixels, firsts, chess, remap
         ),
-        "search, as it is": _search(pairs, model, lambda img: img),
+        "search, as it is": _search(pairs, model),  # warp=0: no lens
         "search, declared remap": _search(pairs, model, _through(remap)),
         "search, its columns alone": _search(pairs, model, _through(remap_from_coordinates(x, gy))),
         "search, its columns alike by row (warp=1's reach)": _search(
             pairs, model, _through(remap_from_coordinates(np.broadcast_to(x.mean(0), x.shape), gy))
         ),
-        "search, warp=2's five terms fitted": _search(pairs, warp2, warp2.resample),
+        "search, warp=2's five terms fitted": _search(pairs, warp2),
     }
     print(f"{args.acquisition}: {len(firsts)} segment pairs, lens {lens}")
     print(f"a1 a2 a3 = {np.round(a, 4)}, b1 b2 = {np.round(b, 4)}")
