@@ -1,7 +1,7 @@
 """Where a trained ``shift`` loses to the calibrated baseline on a held-out acquisition:
 its measurement, its fusion or its gain (docs/results.md).
 
-Run on demand (about 3 minutes on 2 cores; the run and the dataset from
+Run on demand (about 40 s on 2 idle cores with --every-frame; the run and the dataset from
 ``tests.benchmarks.physics_results``):
 
     python -m tests.benchmarks.shift_decomposition --data paper-real \\
@@ -35,13 +35,13 @@ import argparse
 import json
 import statistics
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from thermal_odometry_cli.dataset.reader import load_frames
+from thermal_odometry_cli.dataset.reader import Frames, load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.windows import make_windows, track_speed
 from thermal_odometry_cli.evaluation.baseline import window_speeds
@@ -105,29 +105,30 @@ def main(argv: list[str] | None = None) -> None:
             base,
         )
 
-    def read(acq: str, baseline: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        frames = load_frames(args.data, acquisitions=[acq])
+    def read(frames: Frames, baseline: bool) -> tuple[np.ndarray, ...]:
         w = make_windows(frames, 3, 1)
         return (*estimates(w.x, frames.pixels if baseline else None, w.start), w.y.astype(float))
 
-    out, disp, base, y = read(args.held_out, True)
+    held_out = load_frames(args.data, acquisitions=[args.held_out])
+    out, disp, base, y = read(held_out, True)
     print(f"{args.held_out} ({len(y)} windows), run {args.run}")
     print("| estimate | gain | RMSE |\n|---|---|---|")
     print(f"| the model as trained | 1 | {np.sqrt(np.mean((out - y) ** 2)):.2f} |")
-    for name, e in (
-        ("the model, at its best gain", out),
-        ("its displacements averaged alike, at their best gain", disp),
-        ("the baseline through the declared lens, at its best gain", base),
+    best: dict[str, float] = {}
+    for key, name, e in (
+        ("out", "the model, at its best gain", out),
+        ("disp", "its displacements averaged alike, at their best gain", disp),
+        ("base", "the baseline through the declared lens, at its best gain", base),
     ):
-        g, rmse = _best_gain(e, y)
-        print(f"| {name} | {g:.4f} | {rmse:.2f} |")
+        best[key], rmse = _best_gain(e, y)
+        print(f"| {name} | {best[key]:.4f} | {rmse:.2f} |")
     if args.every_frame:
-        _every_frame(args.data, args.held_out, estimates, model, {"disp": disp, "base": base}, y)
+        _every_frame(held_out, args.held_out, s.fps, estimates, model, best)
     by_env: dict[str, list[float]] = defaultdict(list)
     outputs, labels, groups = [], [], []
     print("\nthe model's best gain on each training acquisition:")
     for i, acq in enumerate(info["train_acquisitions"]):
-        o, _, _, label = read(acq, False)
+        o, _, _, label = read(load_frames(args.data, acquisitions=[acq]), False)
         g, _ = _best_gain(o, label)
         by_env[acq.rsplit("-", 1)[0]].append(g)
         outputs.append(o)
@@ -146,27 +147,24 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _every_frame(
-    data: Path,
+    frames: Frames,
     acq: str,
-    estimates: Any,
+    fps: float,
+    estimates: Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]],
     model: MotionShiftNet,
-    on_segments: dict[str, np.ndarray],
-    y: np.ndarray,
+    best: dict[str, float],
 ) -> None:
-    """The table of ``--every-frame``: each estimate at every frame of ``acq``; the
-    averaged displacements and the baseline at the gains that fit ``acq``'s segment
-    windows (``on_segments``, labels ``y``) best."""
-    frames = load_frames(data, acquisitions=[acq])
+    """The table of ``--every-frame``: each estimate at every frame of ``acq``
+    (``frames``); the averaged displacements and the baseline at the gains that fit its
+    segment windows best (``best``)."""
     allw = make_windows(frames, 3, 1, segments=False)
     seg = make_windows(frames, 3, 1)
     inside = np.isin(allw.start, seg.start)
-    fps = Manifest.read(data).sensor.fps
     truth = track_speed(frames, allw.start, 3, fps).astype(np.float64)
     out, disp, base = estimates(allw.x, frames.pixels, allw.start)
     model.pair_mean, kept = True, model.pair_mean
     alike = estimates(allw.x, None, allw.start)[0]
     model.pair_mean = kept
-    gains = {k: _best_gain(v, y)[0] for k, v in on_segments.items()}
     print(f"\nevery frame of {acq} ({inside.sum()} in segments, {(~inside).sum()} in transitions)")
     print(
         "| estimate | segment windows (their labels) | in segments | over transitions "
@@ -177,8 +175,8 @@ def _every_frame(
     for name, e in (
         ("the model as trained", out),
         ("the model, its pairs weighed alike at inference", alike),
-        ("its displacements averaged alike, at their best gain", gains["disp"] * disp),
-        ("the baseline through the declared lens, at its best gain", gains["base"] * base),
+        ("its displacements averaged alike, at their best gain", best["disp"] * disp),
+        ("the baseline through the declared lens, at its best gain", best["base"] * base),
     ):
         err = e - truth
         tr = ~inside
