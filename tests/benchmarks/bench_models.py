@@ -5,8 +5,9 @@ Run on demand (not part of the test suite):
 
     python -m tests.benchmarks.bench_models [--repeats 2000] [--nf 3] [--nr 1]
 
-For each model (and ``shift`` with each of its learned lenses, and with ``warp=2`` in
-three row bands) and each torch thread
+For each model (and ``shift`` with each of its learned lenses, with ``warp=2`` in
+three row bands, and the ensemble of those last two, as ``todo eval`` runs one: each
+member in turn, then the mean) and each torch thread
 count (1, 2): ``--repeats`` single-window
 forward passes under ``torch.inference_mode()`` after a warm-up, models
 alternating so that both see the same machine; the median and the 90th
@@ -20,10 +21,27 @@ import statistics
 import time
 
 import torch
+from torch import nn
 
 from thermal_odometry_cli.model.cnn import count_parameters, input_shape
 from thermal_odometry_cli.model.names import MODELS
 from thermal_odometry_cli.model.zoo import build_model, count_macs
+
+
+class _Mean(nn.Module):
+    """Members' mean estimate, the way ``todo eval`` runs an ensemble (one after the
+    other); its MACs are theirs."""
+
+    def __init__(self, *members: nn.Module) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.nf, self.nr = members[0].nf, members[0].nr
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(x) for m in self.members]).mean(0)
+
+    def extra_macs(self) -> int:
+        return sum(int(getattr(m, "extra_macs", lambda: 0)()) for m in self.members)
 
 
 def main() -> None:
@@ -39,6 +57,8 @@ def main() -> None:
     for options in ({"warp": 1}, {"warp": 2}, {"warp": 2, "row_bands": 3}):
         shifted = build_model("shift", args.nf, args.nr, options=options)
         models["shift " + " ".join(f"{k}={v}" for k, v in options.items())] = shifted.eval()
+    pair = models["shift warp=2"], models["shift warp=2 row_bands=3"]
+    models["ensemble of the two"] = _Mean(*pair).eval()
     x = torch.randn(1, args.nf, *input_shape(args.nr))
     for threads in (1, 2):
         torch.set_num_threads(threads)

@@ -6,6 +6,8 @@ minutes on 2 cores):
 
     python -m tests.benchmarks.physics_results --physics realistic --data paper-real \\
         --runs runs-real --out results-real [--augment] [--model corr] [--folds 13-18] [--no-cnn]
+    python -m tests.benchmarks.physics_results --data paper-real --out results-real \
+        --model shift --ensemble runs-a --ensemble runs-b [--folds 13-18]
     python -m tests.benchmarks.physics_results --report results-real results-ideal
 
 Simulates the ``paper`` preset with ``--physics`` into --data if it is not there,
@@ -19,7 +21,10 @@ ideal physics' lens is equal-angle, no remap). One JSON per fold goes to --out (
 finished fold is not evaluated again), and a markdown table is printed. ``--report``
 reads such folders (one per physics) and prints docs/results.md's summary tables:
 the median RMSE per held-out environment of every estimator under each physics, and
-the bias by speed on the garden folds. The numbers are simulated.
+the bias by speed on the garden folds. ``--ensemble RUNS`` (twice or more) trains
+nothing: it evaluates, on each fold, the mean of the estimates of that fold's runs in
+those directories (each trained by this script first), named by its members' recipes.
+The numbers are simulated.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from thermal_odometry_cli.dataset.split import write_folds
 from thermal_odometry_cli.evaluation.calibration import ShiftCache
 from thermal_odometry_cli.evaluation.evaluate import evaluate_baseline, evaluate_with_baseline
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
-from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, read_run_info, run_dir
 from thermal_odometry_cli.model.names import parse_model_options
 from thermal_odometry_cli.sim.presets import SimulateConfig, simulate_dataset
 from thermal_odometry_cli.training.fit import TrainConfig, train
@@ -52,6 +57,37 @@ def _folds(spec: str | None, available: list[int]) -> list[int]:
         lo, _, hi = part.partition("-")
         out += list(range(int(lo), int(hi or lo) + 1))
     return [k for k in out if k in available]
+
+
+def _kind(
+    model: str, options: dict[str, Any], every_frame: bool, inner_val: bool, augment: bool
+) -> str:
+    """A recipe's name in the output files: ``shift-warp2-augment``."""
+    name = "cnn" if model == "paper" else model
+    name += "".join(f"-{k}{v}" for k, v in sorted(options.items()))
+    name += "-every-frame" if every_frame else ""
+    name += "-inner-val" if inner_val else ""
+    return f"{name}-augment" if augment else name
+
+
+def _ensemble_kind(paths: list[Path]) -> str:
+    """``ensemble-A+B``, A and B its members' recipes (:func:`_kind`, from their runs)."""
+    kinds = []
+    for p in paths:
+        info = read_run_info(p.parent)
+        if info is None:
+            raise SystemExit(f"{p.parent} has no run.json: not a run of this script")
+        r = info["recipe"]
+        kinds.append(
+            _kind(
+                r["model"],
+                r.get("model_options") or {},
+                bool(r.get("every_frame")),
+                bool(r.get("inner_val")),
+                bool(r.get("augment")),
+            )
+        )
+    return "ensemble-" + "+".join(kinds)
 
 
 def _declared_lens(manifest: Manifest) -> DeclaredLens:
@@ -230,7 +266,7 @@ def main() -> None:
         return
     ap.add_argument("--physics", choices=("realistic", "ideal"), default="realistic")
     ap.add_argument("--data", type=Path, required=True)
-    ap.add_argument("--runs", type=Path, required=True)
+    ap.add_argument("--runs", type=Path, help="where the runs go (not with --ensemble)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--test-env", default="all")
     ap.add_argument("--folds", default=None, help="e.g. 13-18 or 1,5,9")
@@ -242,7 +278,18 @@ def main() -> None:
     ap.add_argument("--every-frame", action="store_true", help="todo train --every-frame")
     ap.add_argument("--inner-val", action="store_true", help="todo train --inner-val")
     ap.add_argument("--no-cnn", action="store_true", help="the baseline only")
+    ap.add_argument(
+        "--ensemble",
+        type=Path,
+        action="append",
+        default=[],
+        help="a --runs directory already trained; twice or more: their fold's runs' mean",
+    )
     args = ap.parse_args()
+    if len(args.ensemble) == 1 or (args.ensemble and (args.runs or args.no_cnn)):
+        ap.error("--ensemble takes two or more runs directories, without --runs or --no-cnn")
+    if not args.ensemble and args.runs is None:
+        ap.error("--runs is required (or --ensemble)")
     if not (args.data / MANIFEST_FILE).exists():
         simulate_dataset(SimulateConfig(data=args.data, preset="paper", physics=args.physics))
     manifest = Manifest.read(args.data)
@@ -253,18 +300,21 @@ def main() -> None:
     cache = ShiftCache()
     args.out.mkdir(parents=True, exist_ok=True)
     options = parse_model_options(args.model, args.model_option)
-    name = "cnn" if args.model == "paper" else args.model
-    name += "".join(f"-{k}{v}" for k, v in sorted(options.items()))
-    name += "-every-frame" if args.every_frame else ""
-    name += "-inner-val" if args.inner_val else ""
-    kind = "baseline" if args.no_cnn else (f"{name}-augment" if args.augment else name)
+    recipe = _kind(args.model, options, args.every_frame, args.inner_val, args.augment)
+    kind = "baseline" if args.no_cnn else recipe
     rows = []
     for k in _folds(args.folds, sorted(folds)):
+        members = [run_dir(r, 3, 1, k, args.model) / CHECKPOINT_FILE for r in args.ensemble]
+        if members:
+            kind = _ensemble_kind(members)
         path = args.out / f"{kind}-fold-{k:02d}.json"
         if path.exists():
             rows.append(json.loads(path.read_text()))
             continue
-        if args.no_cnn:
+        if members:
+            both = evaluate_with_baseline(args.data, k, members, None, lens=lens, cache=cache)
+            cnn, base = both.result, both.baseline
+        elif args.no_cnn:
             base = evaluate_baseline(args.data, k, 3, 1, lens=lens, cache=cache)
             cnn = None
         else:
@@ -302,7 +352,7 @@ def main() -> None:
                     "inner_val_rmse": r.inner_val_rmse,
                     "inner_val_rmse_by_environment": r.inner_val_rmse_by_env,
                 }
-                if not args.no_cnn and args.inner_val
+                if not args.no_cnn and not members and args.inner_val
                 else {}
             ),
         }

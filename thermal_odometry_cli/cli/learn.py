@@ -453,14 +453,15 @@ def train(
     "--run",
     "run",
     type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="A run directory.",
+    multiple=True,
+    help="A run directory. Several: their ensemble, the mean of their estimates.",
 )
 @click.option(
     "--checkpoint",
     type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="A checkpoint file, or an ONNX file from `todo export` (run by ONNX Runtime).",
+    multiple=True,
+    help="A checkpoint file, or an ONNX file from `todo export` (run by ONNX Runtime). "
+    "Several: their ensemble.",
 )
 @click.option(
     "--plots",
@@ -471,21 +472,30 @@ def train(
 @model_option
 @baseline_lens_options
 @data_option
-@runs_option
+@click.option(
+    "--runs",
+    type=click.Path(file_okay=False, path_type=Path),
+    multiple=True,
+    default=[Path("runs")],
+    show_default=True,
+    help="Directory of training runs. Several (one per recipe, each trained with "
+    "`todo train --runs DIR`): each fold's ensemble of their runs, the mean of their "
+    "estimates.",
+)
 @json_option
 def evaluate(
     fold: str,
     nf: int | None,
     nr: int | None,
-    run: Path | None,
-    checkpoint: Path | None,
+    run: tuple[Path, ...],
+    checkpoint: tuple[Path, ...],
     plots: Path | None,
     model: str,
     lens: str,
     lens_k1: float,
     lens_k2: float,
     data: Path,
-    runs: Path,
+    runs: tuple[Path, ...],
     as_json: bool,
 ) -> None:
     """Evaluate a trained CNN on fold K's held-out acquisition (or on every fold).
@@ -500,6 +510,10 @@ def evaluate(
     (with folds from `todo split --test-env all`, each held-out environment's
     median too). Warns when the run was trained on other data than --data.
 
+    Several --run, --checkpoint or --runs: an ensemble, each window's speed
+    the mean of the models' estimates (runs of the same fold, each trained on
+    its own recipe); its parameters and MACs are their sums (docs/training.md).
+
     \b
     Examples:
       todo eval --fold 4
@@ -508,6 +522,7 @@ def evaluate(
       todo eval --fold 1 --checkpoint runs/nf3-nr1/fold-1/checkpoint.pt
       todo eval --fold 1 --checkpoint fold-1-int8.onnx   (`todo export`)
       todo eval --fold all --lens rectilinear --lens-k1 -0.07
+      todo eval --fold all --model shift --runs runs-warp2 --runs runs-bands
     """
     from thermal_odometry_cli.evaluation.evaluate import (
         evaluate_with_baseline,
@@ -518,7 +533,7 @@ def evaluate(
     from thermal_odometry_cli.evaluation.report import format_with_baseline
     from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, run_dir
 
-    chosen = [o for o in (run, checkpoint) if o is not None]
+    chosen = [o for o in (run, checkpoint) if o]
     if len(chosen) > 1 or (chosen and (nf is not None or nr is not None)):
         raise click.UsageError("give one of --nf/--nr, --run or --checkpoint")
     if chosen and model != "paper":
@@ -542,11 +557,12 @@ def evaluate(
             click.echo(format_summary(summary))
         return
     (k,) = folds
-    path = checkpoint or (run or run_dir(runs, nf or 3, nr or 1, k, model)) / CHECKPOINT_FILE
-    both = evaluate_with_baseline(data, k, path, plots, lens=declared)  # --plots: writable
+    dirs = run or tuple(run_dir(r, nf or 3, nr or 1, k, model) for r in runs)
+    paths = list(checkpoint) or [d / CHECKPOINT_FILE for d in dirs]
+    both = evaluate_with_baseline(data, k, paths, plots, lens=declared)  # --plots: writable
     where = plots
-    if plots is None and write_plots_if_writable(both, path.parent):  # may be read-only
-        where = path.parent
+    if plots is None and write_plots_if_writable(both, paths[0].parent):  # may be read-only
+        where = paths[0].parent
     if as_json:
         echo_json(both.to_dict())
         return

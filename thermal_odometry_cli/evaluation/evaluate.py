@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import Windows, make_windows, track_speed
 from thermal_odometry_cli.evaluation.bound import window_bounds
 from thermal_odometry_cli.evaluation.calibration import ShiftCache
-from thermal_odometry_cli.evaluation.estimators import load_estimator
+from thermal_odometry_cli.evaluation.estimators import load_estimators
 from thermal_odometry_cli.evaluation.metrics import regression_metrics, window_heading_errors
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
 from thermal_odometry_cli.evaluation.result import (
@@ -152,29 +153,38 @@ def _check_run(
     return same
 
 
-def evaluate_model(data: Path, fold_k: int, checkpoint: Path) -> ModelResult:
+def evaluate_model(data: Path, fold_k: int, checkpoint: Path | Sequence[Path]) -> ModelResult:
     """The metrics contract for a trained model on fold ``fold_k``'s test acquisition.
 
     Args:
         data: The dataset directory.
         fold_k: The fold.
         checkpoint: A checkpoint, or an ONNX file ``todo export`` wrote (run by ONNX
-            Runtime: :func:`~.estimators.load_estimator`).
+            Runtime: :func:`~.estimators.load_estimator`); several: their ensemble, the
+            mean of their estimates (:func:`~.estimators.ensemble_estimator`).
 
     Raises:
         TrainingError: the checkpoint cannot be loaded, or its run trained on an
-            acquisition this fold holds out.
+            acquisition this fold holds out, or several that are no ensemble.
         ExportError: the ONNX file cannot be loaded.
         DatasetError: no folds, or no such fold.
     """
-    est = load_estimator(checkpoint)
+    paths = [checkpoint] if isinstance(checkpoint, Path) else [Path(p) for p in checkpoint]
+    est = load_estimators(paths)
     nf, nr = est.nf, est.nr
     manifest = Manifest.read(data)
     f = get_fold(manifest, fold_k, data)
-    source = checkpoint.parent if checkpoint.suffix != ".onnx" else checkpoint
-    same_data = _check_run(
-        source, est.train_acquisitions, est.data_fingerprint, manifest, list(f.test)
-    )
+    same = [
+        _check_run(
+            p.parent if p.suffix != ".onnx" else p,
+            member.train_acquisitions,
+            member.data_fingerprint,
+            manifest,
+            list(f.test),
+        )
+        for p, member in zip(paths, est.members or (est,), strict=True)
+    ]
+    same_data = None if None in same else all(same)
     frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
     w = make_windows(frames, nf, est.input_nr)
     pred = est.predict_windows(w.x)
@@ -273,14 +283,15 @@ def evaluate_baseline(
 def evaluate_with_baseline(
     data: Path,
     fold_k: int,
-    checkpoint: Path,
+    checkpoint: Path | Sequence[Path],
     plots: Path | None,
     *,
     lens: DeclaredLens | None = None,
     calibrate: bool = True,
     cache: ShiftCache | None = None,
 ) -> WithBaseline:
-    """The CNN's and the baseline's metrics on fold ``fold_k``, their plots in ``plots``
+    """The CNN's (or an ensemble's: several ``checkpoint``) and the baseline's metrics on
+    fold ``fold_k``, their plots in ``plots``
     (None: no plots; :func:`write_plots` draws them later); ``lens``, ``calibrate`` and
     ``cache`` as :func:`evaluate_baseline` takes them."""
     result = evaluate_model(data, fold_k, checkpoint)

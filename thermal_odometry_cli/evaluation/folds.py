@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import statistics
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from thermal_odometry_cli.evaluation.evaluate import (
     write_plots_if_writable,
 )
 from thermal_odometry_cli.evaluation.remap import DeclaredLens
+from thermal_odometry_cli.evaluation.report import model_name
 from thermal_odometry_cli.evaluation.result import WithBaseline
 from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, TrainingError, run_dir
 
@@ -118,7 +120,7 @@ def _flag(model: str) -> str:
 
 def evaluate_folds(
     data: Path,
-    runs: Path,
+    runs: Path | Sequence[Path],
     nf: int,
     nr: int,
     folds: list[int],
@@ -129,31 +131,38 @@ def evaluate_folds(
 ) -> FoldsSummary:
     """Each fold's own run (``RUNS/nfN-nrR/fold-K``, ``RUNS/MODEL/nfN-nrR/fold-K`` for
     another ``model`` than the paper's) and the baseline, evaluated and
-    summarised; each fold's plots in ``plots`` (default: its run directory); the
-    baseline calibrated through ``lens`` (default equal-angle: the gain alone).
+    summarised; with several ``runs`` directories, the ensemble of each fold's runs in
+    them (the mean of their estimates); each fold's plots in ``plots`` (default: its
+    (first) run directory); the baseline calibrated through ``lens`` (default
+    equal-angle: the gain alone).
 
     Raises:
         TrainingError: a fold's run is missing, damaged, or trained on its test data.
         DatasetError: no folds, or no such fold.
     """
-    if not Path(runs).is_dir():
-        raise TrainingError(f"--runs {runs} does not exist: train first (`todo train`)")
-    missing = [k for k in folds if not (run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE).exists()]
-    if missing:
-        which = ", ".join(map(str, missing))
-        raise TrainingError(
-            f"no run for fold(s) {which} in {run_dir(runs, nf, nr, missing[0], model).parent}; "
-            f"train them first (`todo train --nf {nf} --nr {nr}{_flag(model)} --fold K`, or "
-            "without --fold "
-            f"for every fold); {len(folds) - len(missing)} of {len(folds)} folds have a run"
-        )
+    every = [Path(runs)] if isinstance(runs, (str, Path)) else [Path(r) for r in runs]
+    for where in every:
+        if not where.is_dir():
+            raise TrainingError(f"--runs {where} does not exist: train first (`todo train`)")
+        missing = [
+            k for k in folds if not (run_dir(where, nf, nr, k, model) / CHECKPOINT_FILE).exists()
+        ]
+        if missing:
+            which = ", ".join(map(str, missing))
+            parent = run_dir(where, nf, nr, missing[0], model).parent
+            raise TrainingError(
+                f"no run for fold(s) {which} in {parent}; "
+                f"train them first (`todo train --nf {nf} --nr {nr}{_flag(model)} --fold K`, or "
+                "without --fold "
+                f"for every fold); {len(folds) - len(missing)} of {len(folds)} folds have a run"
+            )
     results = []
     cache = ShiftCache.shared()  # the folds share their training acquisitions
     for k in folds:
-        path = run_dir(runs, nf, nr, k, model) / CHECKPOINT_FILE
-        both = evaluate_with_baseline(data, k, path, plots, lens=lens, cache=cache)
-        if plots is None:  # the run's own directory, which may be read-only
-            write_plots_if_writable(both, path.parent)
+        paths = [run_dir(where, nf, nr, k, model) / CHECKPOINT_FILE for where in every]
+        both = evaluate_with_baseline(data, k, paths, plots, lens=lens, cache=cache)
+        if plots is None:  # the first run's own directory, which may be read-only
+            write_plots_if_writable(both, paths[0].parent)
         results.append(both)
     return summarize_folds(results)
 
@@ -218,7 +227,7 @@ def format_summary(summary: FoldsSummary) -> str:
         return format_folds(summary)
     r0 = summary.folds[0].result
     return (
-        f"{len(summary.folds)} folds, {r0.model} Nf={r0.nf} Nr={r0.nr} beside the "
+        f"{len(summary.folds)} folds, {model_name(r0)} Nf={r0.nf} Nr={r0.nr} beside the "
         "phase-correlation baseline, raw and calibrated on each fold's training acquisitions "
         "(deg/s; heading error in deg):\n" + format_folds(summary)
     )

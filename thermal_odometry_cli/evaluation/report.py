@@ -5,13 +5,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from thermal_odometry_cli.evaluation.calibration import Calibration
-from thermal_odometry_cli.evaluation.result import BaselineResult, EvalResult, WithBaseline
+from thermal_odometry_cli.evaluation.result import (
+    BaselineResult,
+    EvalResult,
+    ModelResult,
+    WithBaseline,
+)
+
+
+def model_name(r: EvalResult) -> str:
+    """What a report calls the estimator: ``cnn`` for a trained model, with its
+    architecture where it is not the paper's (``cnn (shift)``, ``cnn (ensemble of
+    shift+shift)``)."""
+    arch = r.architecture if isinstance(r, ModelResult) else "paper"
+    if arch == "paper":
+        return r.model
+    return f"{r.model} ({'ensemble of ' if '+' in arch else ''}{arch})"
 
 
 def format_result(r: EvalResult) -> str:
     """A result as a short text report with the per-speed table."""
     head = (
-        f"fold {r.fold} ({', '.join(r.test_acquisitions)}), {r.model}, "
+        f"fold {r.fold} ({', '.join(r.test_acquisitions)}), {model_name(r)}, "
         f"Nf={r.nf} Nr={r.nr}, {r.params} parameters, {r.n_windows} windows"
     )
     return "\n".join([head, *_metric_lines(r)])
