@@ -60,11 +60,18 @@ def _folds(spec: str | None, available: list[int]) -> list[int]:
 
 
 def _kind(
-    model: str, options: dict[str, Any], every_frame: bool, inner_val: bool, augment: bool
+    model: str,
+    options: dict[str, Any],
+    every_frame: bool,
+    inner_val: bool,
+    augment: bool,
+    seed: int = 0,
 ) -> str:
-    """A recipe's name in the output files: ``shift-warp2-augment``."""
+    """A recipe's name in the output files: ``shift-warp2-augment``, ``shift-warp2-seed1-augment``
+    (the seed where it is not the default 0)."""
     name = "cnn" if model == "paper" else model
     name += "".join(f"-{k}{v}" for k, v in sorted(options.items()))
+    name += f"-seed{seed}" if seed else ""
     name += "-every-frame" if every_frame else ""
     name += "-inner-val" if inner_val else ""
     return f"{name}-augment" if augment else name
@@ -85,6 +92,7 @@ def _ensemble_kind(paths: list[Path]) -> str:
                 bool(r.get("every_frame")),
                 bool(r.get("inner_val")),
                 bool(r.get("augment")),
+                int(r.get("seed", 0)),
             )
         )
     return "ensemble-" + "+".join(kinds)
@@ -273,6 +281,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--augment", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="todo train --seed")
     ap.add_argument("--model", default="paper", help="todo train --model (paper: the CNN)")
     ap.add_argument("--model-option", action="append", default=[], help="todo train's")
     ap.add_argument("--every-frame", action="store_true", help="todo train --every-frame")
@@ -300,7 +309,7 @@ def main() -> None:
     cache = ShiftCache()
     args.out.mkdir(parents=True, exist_ok=True)
     options = parse_model_options(args.model, args.model_option)
-    recipe = _kind(args.model, options, args.every_frame, args.inner_val, args.augment)
+    recipe = _kind(args.model, options, args.every_frame, args.inner_val, args.augment, args.seed)
     kind = "baseline" if args.no_cnn else recipe
     rows = []
     for k in _folds(args.folds, sorted(folds)):
@@ -331,6 +340,7 @@ def main() -> None:
                     model_options=options,
                     every_frame=args.every_frame,
                     inner_val=args.inner_val,
+                    seed=args.seed,
                 )
             )
             both = evaluate_with_baseline(
