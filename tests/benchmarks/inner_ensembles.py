@@ -43,13 +43,14 @@ def main() -> None:
         raise SystemExit("give --inner-val runs of one fold, with the same inner acquisitions")
     test = {a for i in infos for a in (i or {}).get("test_acquisitions", [])}
     members = [load_estimator(r) for r in args.runs]
+    if len(members) > 1:
+        ensemble_estimator(members)  # refuses runs of other folds, data or windows
     names = [str(r) for r in args.runs]
-    cands = {names[k]: members[k] for k in range(len(members))}
+    # each candidate: the members it averages (one alone, or a subset: todo eval's mean)
+    cands = {names[k]: (k,) for k in range(len(members))}
     for n in range(2, len(members) + 1):
         for sub in itertools.combinations(range(len(members)), n):
-            cands["mean of " + " + ".join(names[k] for k in sub)] = ensemble_estimator(
-                [members[k] for k in sub]
-            )
+            cands["mean of " + " + ".join(names[k] for k in sub)] = sub
     fps = Manifest.read(args.data).sensor.fps
     rmse: dict[str, dict[str, float]] = {name: {} for name in cands}
     for acq in inner[0]:
@@ -59,8 +60,9 @@ def main() -> None:
         every = make_windows(frames, 3, 1, segments=False)
         at = np.searchsorted(every.start, seg.start)
         angle = frames.angle_deg.astype(np.float64)
-        for name, est in cands.items():
-            p = est.predict_windows(every.x).astype(np.float64)
+        alone = [m.predict_windows(every.x) for m in members]  # each member once
+        for name, sub in cands.items():
+            p = np.mean([alone[k] for k in sub], axis=0).astype(np.float64)
             r = float(np.sqrt(np.mean((p[at] - seg.y) ** 2)))
             h = window_heading_errors(angle, 3, every.start, p, fps, (60.0,))["60s"]
             rmse[name][acq] = r

@@ -6,7 +6,7 @@ minutes on 2 cores):
 
     python -m tests.benchmarks.physics_results --physics realistic --data paper-real \\
         --runs runs-real --out results-real [--augment] [--model corr] [--folds 13-18] [--no-cnn]
-    python -m tests.benchmarks.physics_results --data paper-real --out results-real \
+    python -m tests.benchmarks.physics_results --data paper-real --out results-real \\
         --model shift --ensemble runs-a --ensemble runs-b [--folds 13-18]
     python -m tests.benchmarks.physics_results --report results-real results-ideal
 
