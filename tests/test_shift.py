@@ -303,3 +303,109 @@ def test_the_lens_in_both_directions_undoes_a_lens_that_curves_the_motion(patter
         d2, f2 = both.displacements(x)
     np.testing.assert_allclose(d2.numpy(), turn, atol=0.1)
     assert (f2[..., 0] < 0.5 * f1[..., 0]).all(), (f1[..., 0], f2[..., 0])
+
+
+def _subpages_moving(shift: float, offset: float = 0.0, seed: int = 3) -> torch.Tensor:
+    """A chess-read scene moving ``shift`` px a frame to the right, its second subpage
+    measured half a frame after its first (as the sensor reads them), (1, 3, 24, 32);
+    ``offset`` is added to subpage 0 and taken from subpage 1 (a residual chess pattern)."""
+    from thermal_odometry_cli.mlx90640 import subpage_mask
+
+    first = _moving(shift, seed=seed)  # each frame where its first subpage saw it
+    second = torch.cat([_moving_at(shift, t + 0.5, seed) for t in range(3)], 1)
+    m1 = torch.from_numpy(subpage_mask("chess"))
+    return torch.where(m1, second - offset, first + offset)
+
+
+def _moving_at(shift: float, t: float, seed: int) -> torch.Tensor:
+    """:func:`_moving`'s scene at time ``t`` frames, (1, 1, 24, 32)."""
+    rng = np.random.default_rng(seed)
+    wide = rng.normal(size=(24, 160))
+    k = np.exp(-0.5 * (np.arange(-6, 7) / 1.5) ** 2)
+    wide = np.apply_along_axis(lambda r: np.convolve(r, k / k.sum(), "same"), 1, wide)
+    cols = np.arange(160.0)
+    frame = np.stack([np.interp(cols[60:92] - t * shift, cols, row) for row in wide])
+    return torch.from_numpy(frame[None, None]).float()
+
+
+@pytest.mark.parametrize("pattern", ["chess", "interleaved"])
+@pytest.mark.parametrize(("bands", "warp"), [((1, 1), 0), ((3, 2), 1), ((3, 1), 2)])
+def test_subpage_pairs_give_the_negated_speed_for_the_mirrored_window_untrained(
+    pattern: str, bands: tuple[int, int], warp: int
+) -> None:
+    m = MotionShiftNet(3, 1, pattern, bands=bands, warp=warp, subpage_pairs=True)
+    _scramble(m, 5)
+    torch.manual_seed(6)
+    x = torch.randn(32, 3, 24, 32)
+    with torch.no_grad():
+        y, mirrored = m(x), m(x.flip(m.mirror))
+    assert y.abs().min() > 1e-4
+    torch.testing.assert_close(mirrored, -y, atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("shift", [-13.0, -5.0, 0.0, 4.0, 14.0])
+def test_subpage_pairs_measure_half_a_frames_motion_and_read_its_speed(shift: float) -> None:
+    """The subpages in the order measured, each against the next: 5 pairs a 3-frame
+    window, each moved by half the frame's shift, searched to 10 px (5/8 of 16), and the
+    untrained model reads the nominal speed, half the px x 55/32 deg x 16 subpages a
+    second, to the 0.15 px of each pair. At 14 px a frame the frame pairs see 18 of 32
+    columns; these pairs see 25."""
+    m = MotionShiftNet(3, 1, subpage_pairs=True)
+    assert (m.n_pairs, m.n_regions, m.max_shift) == (5, 1, 10)
+    x = _subpages_moving(shift)
+    with torch.no_grad():
+        d, _ = m.displacements(x)
+        speed = 200 * float(m(x))
+    assert d.shape == (1, 5, 1)
+    np.testing.assert_allclose(d.numpy(), shift / 2, atol=0.15)
+    assert speed == pytest.approx(shift / 2 * 55 / 32 * 16, abs=0.15 * 55 / 32 * 16)
+
+
+def test_subpage_pairs_do_not_read_the_residual_chess_pattern() -> None:
+    """Subpage 0 reads 0.3 warmer and subpage 1 0.3 cooler (the scene's RMS is about
+    0.2): each image less its mean, the offset cancels and the speed is the same."""
+    m = MotionShiftNet(3, 1, subpage_pairs=True)
+    with torch.no_grad():
+        clean = m(_subpages_moving(6.0))
+        chess = m(_subpages_moving(6.0, offset=0.3))
+    torch.testing.assert_close(chess, clean, rtol=1e-4, atol=1e-5)
+
+
+def test_subpage_pairs_cost_fewer_macs_and_are_counted_step_by_step() -> None:
+    m = build_model("shift", 3, 1, options={"subpage_pairs": 1, "warp": 2})
+    assert isinstance(m, MotionShiftNet) and m.sub_pairs
+    pairs, regions, hidden, shifts = 5, 1, 8, 21
+    by_hand = (
+        2 * pairs * regions * (4 * hidden + hidden)  # the rating MLP, window and mirror
+        + 6 * 24 * 32 * 6  # the lens: 6 subpage images
+        + 6 * 24 * 32 * 3  # the prefilter
+        + pairs * 24 * 32 * shifts * (2 + 1)  # squared differences, weights, band sums
+        + pairs * regions * 4
+        + 2 * pairs * regions * 3
+    )
+    assert count_macs(m) == by_hand
+    assert count_macs(m) < 0.85 * count_macs(build_model("shift", 3, 1, options={"warp": 2}))
+    # at Nr=2 the subpages are averaged together: frame pairs, as without the option
+    at2 = build_model("shift", 3, 2, options={"subpage_pairs": 1})
+    assert isinstance(at2, MotionShiftNet) and not at2.sub_pairs
+    assert count_macs(at2) == count_macs(build_model("shift", 3, 2))
+
+
+def test_subpage_pairs_chosen_costs_and_gradient() -> None:
+    m = MotionShiftNet(3, 1, bands=(3, 2), warp=2, subpage_pairs=True)
+    _scramble(m, 7)
+    x = torch.cat([_subpages_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
+    img = m.prefilter(m.resample(m.subpage_images(x)))
+    img = img.reshape(3, 6, 1, 24, 32)
+    with torch.no_grad():
+        cost = m.costs(img)
+    at = cost.argmin(-1).clamp(1, m.n_shifts - 2)
+    want = cost.gather(-1, torch.stack([at - 1, at, at + 1], -1))
+    got = m.chosen_costs(img, at)
+    finite = torch.isfinite(want)
+    torch.testing.assert_close(got[finite], want[finite], rtol=1e-4, atol=1e-6)
+    loss = ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum()
+    loss.backward()
+    for name in ["taps", "log_weight", "log_gain", "warp", "warp_rows"]:
+        g = getattr(m, name).grad
+        assert g is not None and float(g.abs().sum()) > 0, name

@@ -62,7 +62,16 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
             0,
             1,
             "1: every pair of frames weighs alike (the confidences weigh the regions of a "
-            "pair among themselves), so each pair counts once in the heading",
+            "pair, so each pair counts once in the heading",
+        ),
+        "subpage_pairs": ModelOption(
+            0,
+            0,
+            1,
+            "1: each subpage against the next one measured (the other subpage, 1/16 s later: "
+            "half a frame's motion, so more of the image overlaps at high speeds), searched "
+            "to 5/8 of max_shift; 0: against itself in the next frame (Nr=1 only; at Nr>1 "
+            "frames are compared either way)",
         ),
     },
 }

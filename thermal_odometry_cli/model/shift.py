@@ -12,7 +12,11 @@ in it can learn a scene:
 
 1. **Subpage against subpage.** At Nr=1 each frame is split into its two
    subpages (measured 1/16 s apart), each completed from its horizontal
-   neighbours in chess readout (its own rows alone in interleaved).
+   neighbours in chess readout (its own rows alone in interleaved). Each
+   subpage is compared with itself in the next frame; with ``subpage_pairs``,
+   with the next subpage measured instead (the other one, 1/16 s later, each
+   image less its mean): half a frame's motion, so at 200 deg/s a pair shares
+   25 of the 32 columns rather than 18.
 2. **A learned prefilter**: a symmetric 5-tap filter along the rows (it
    starts as the identity), shared by every pixel.
 3. **A learned weight per pixel** in the squared differences (it starts at 1):
@@ -63,6 +67,9 @@ WARP_TERMS = 2  # the learned lens's even powers of the column's distance from t
 # warp=2 adds the row's: a column term in s^2, and the rows' own warp, in t^2 and s^2
 WARP_2D_TERMS = 3
 LOCKING_TERMS = 2  # sines of the parabola's sub-pixel offset that undo its pull to whole pixels
+# subpage_pairs=1 compares subpages 1/16 s apart: half a frame's motion, searched to 5/8 of
+# the frames' range (the lens's edges move faster than its middle)
+HALF_PAIR_RANGE = 0.625
 
 
 class MotionShiftNet(nn.Module):
@@ -78,6 +85,11 @@ class MotionShiftNet(nn.Module):
         hidden: Width of the small MLP that rates each region's minimum.
         warp: The learned lens: 0 none, 1 the columns', 2 the columns' and the rows'.
         pair_mean: Every pair of frames weighs alike.
+        subpage_pairs: Compare each subpage with the next one measured (the other
+            subpage, 1/16 s later: half a frame's motion, so more of a region overlaps
+            at high speeds), each image less its mean (the residual chess pattern, one
+            offset per subpage, cancels); otherwise each subpage with itself in the next
+            frame. Needs the subpages apart (Nr=1); at Nr>1 frames are compared.
     """
 
     sub_masks: torch.Tensor
@@ -98,6 +110,7 @@ class MotionShiftNet(nn.Module):
         hidden: int = 8,
         warp: int = 0,
         pair_mean: bool = False,
+        subpage_pairs: bool = False,
     ) -> None:
         super().__init__()
         self.nf, self.nr, self.reading_pattern = nf, nr, reading_pattern
@@ -108,8 +121,15 @@ class MotionShiftNet(nn.Module):
         self.mirror = mirror_dims(reading_pattern)
         self.subpages = nr == 1  # averaged blocks mix the subpages
         self.chess = self.subpages and reading_pattern == "chess"
+        # subpage_pairs: the 2 nf subpage images in the order measured, each against the next
+        self.sub_pairs = bool(subpage_pairs) and self.subpages
+        if self.sub_pairs:
+            self.max_shift = min(int(np.ceil(self.max_shift * HALF_PAIR_RANGE)), w - 1)
+            self.n_shifts = 2 * self.max_shift + 1
+        self.n_images = nf * (2 if self.subpages else 1)
+        self.n_pairs = self.n_images - 1 if self.sub_pairs else nf - 1
         self.row_bands, self.col_bands = _bands(h, bands[0]), _bands(w, bands[1])
-        self.n_sub = 2 if self.subpages else 1
+        self.n_sub = 2 if self.subpages and not self.sub_pairs else 1  # regions' subpages
         self.n_regions = self.col_bands * self.n_sub * self.row_bands
         sub = subpage_mask(reading_pattern)[:h, :w] if self.subpages else np.ones((h, w), bool)
         self.register_buffer(
@@ -148,7 +168,8 @@ class MotionShiftNet(nn.Module):
         # each pair of frames weighs 1 / (nf - 1): summed over the windows that share it, a
         # pair's displacement then counts once in the heading, whatever the confidences
         self.pair_mean = pair_mean
-        self.gain0 = NOMINAL_DEG_PER_PX * nr * NOMINAL_FPS / OUTPUT_SCALE_DPS
+        pairs_per_s = NOMINAL_FPS * (2 if self.sub_pairs else 1)
+        self.gain0 = NOMINAL_DEG_PER_PX * nr * pairs_per_s / OUTPUT_SCALE_DPS
         self.real_arithmetic = False  # True: the search's costs without FFTs (for export)
 
     def _region(self, j: int, s: int, r: int) -> int:
@@ -169,9 +190,14 @@ class MotionShiftNet(nn.Module):
 
     def subpage_images(self, x: torch.Tensor) -> torch.Tensor:
         """(B, nf, H, W) -> (B, nf, subpages, H, W): each subpage alone, completed from its
-        horizontal neighbours in chess readout (its own rows alone otherwise)."""
+        horizontal neighbours in chess readout (its own rows alone otherwise; with
+        ``subpage_pairs``, completed from the rows either side, as the subpages are then
+        compared with each other)."""
         if not self.subpages:
             return x[:, :, None]
+        if not self.chess and self.sub_pairs:
+            rows = _from_neighbours(x, -2)[:, :, None]
+            return x[:, :, None] * self.sub_masks + rows * (1 - self.sub_masks)
         if not self.chess:
             return x[:, :, None] * self.sub_masks
         fill = _from_neighbours(x, -1)  # as the baseline's _subpage_images
@@ -210,7 +236,7 @@ class MotionShiftNet(nn.Module):
             frac = u - lo
             i0 = lo.long()
             return img[..., i0] * (1 - frac) + img[..., i0 + 1] * frac
-        interleaved = self.subpages and not self.chess
+        interleaved = self.subpages and not self.chess and not self.sub_pairs
         if interleaved:  # a subpage's rows alone: its missing rows from the rows either side
             fill = _from_neighbours(img, -2)
             img = img * self.sub_masks + fill * (1 - self.sub_masks)
@@ -252,10 +278,11 @@ class MotionShiftNet(nn.Module):
 
     def costs(self, img: torch.Tensor) -> torch.Tensor:
         """(B, nf, subpages, H, W) filtered subpage images -> (B, nf - 1, regions,
-        shifts): each region's weighted mean squared difference between the earlier
-        frame and the later frame moved back by each whole-pixel shift, over where they
-        overlap; infinite where less than half the region overlaps (a mean over a few
-        columns is low by chance).
+        shifts) (``subpage_pairs``: (B, 2 nf, 1, H, W) -> (B, 2 nf - 1, regions, shifts)):
+        each region's weighted mean squared difference between the earlier frame and the
+        later frame moved back by each whole-pixel shift, over where they overlap;
+        infinite where less than half the region overlaps (a mean over a few columns is
+        low by chance).
 
         Shift index k pairs the earlier frame's column x with the later frame's column
         ``x + k - max_shift``. With the later frame padded by zeros to ``L``, the sum is
@@ -330,6 +357,9 @@ class MotionShiftNet(nn.Module):
         typical cost, ``|d| / max_shift``, the fraction of its band still in the image
         after moving ``d``), as (B, pairs, regions) and (B, pairs, regions, 4)."""
         img = self.prefilter(self.resample(self.subpage_images(x.float())))
+        if self.sub_pairs:  # (B, 2 nf, 1, H, W): the subpages in the order measured
+            img = img.reshape(img.shape[0], -1, 1, self.h, self.w)
+            img = img - img.mean((-2, -1), keepdim=True)
         ms = self.max_shift
         with torch.no_grad():  # the search: no gradient through the choice
             cost = self.costs(img)
@@ -385,11 +415,11 @@ class MotionShiftNet(nn.Module):
         shift, every pair and subpage) and their sums by band, the parabolas (4 per
         region) and the fusion (3 per region, twice)."""
         pixels = self.h * self.w
-        prefilter = self.nf * self.n_sub * pixels * (TAPS // 2 + 1)
-        squares = (self.nf - 1) * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
-        regions = (self.nf - 1) * self.n_regions
+        prefilter = self.n_images * pixels * (TAPS // 2 + 1)
+        squares = self.n_pairs * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
+        regions = self.n_pairs * self.n_regions
         per_pixel = 0 if self.warp is None else 2 if self.warp_rows is None else 6
-        lens = self.nf * self.n_sub * pixels * per_pixel
+        lens = self.n_images * pixels * per_pixel
         return lens + prefilter + squares + regions * 4 + 2 * regions * 3
 
 

@@ -55,7 +55,11 @@ def build_model(
         "hidden": o["hidden"],
     }
     if name == "shift":
-        switches: dict[str, Any] = {"warp": int(o["warp"]), "pair_mean": bool(o["pair_mean"])}
+        switches: dict[str, Any] = {
+            "warp": int(o["warp"]),
+            "pair_mean": bool(o["pair_mean"]),
+            "subpage_pairs": bool(o["subpage_pairs"]),
+        }
         return MotionShiftNet(nf, nr, reading_pattern, **shared, **switches)
     return MotionCorrNet(nf, nr, reading_pattern, **shared, pair_head=bool(o["pair_head"]))
 
