@@ -6,9 +6,9 @@ Run on demand (not part of the test suite):
     python -m tests.benchmarks.bench_models [--repeats 2000] [--nf 3] [--nr 1]
 
 For each model (and ``shift`` with each of its learned lenses, with ``warp=2`` in
-three row bands, and the ensemble of those last two, as ``todo eval`` runs one: each
-member in turn, then the mean) and each torch thread
-count (1, 2): ``--repeats`` single-window
+three row bands or with ``subpage_pairs=1``, and the ensembles of ``warp=2`` with
+each of those and of all three, as ``todo eval`` runs one: each member in turn, then
+the mean) and each torch thread count (1, 2): ``--repeats`` single-window
 forward passes under ``torch.inference_mode()`` after a warm-up, models
 alternating so that both see the same machine; the median and the 90th
 percentile. Results go in docs/benchmarks.md.
@@ -54,11 +54,19 @@ def main() -> None:
     models = {name: build_model(name, args.nf, args.nr).eval() for name in MODELS}
     # shift's learned lenses cost interpolations the default does not have; row bands, a
     # displacement per band (their squared differences are shared)
-    for options in ({"warp": 1}, {"warp": 2}, {"warp": 2, "row_bands": 3}):
+    for options in (
+        {"warp": 1},
+        {"warp": 2},
+        {"warp": 2, "row_bands": 3},
+        {"warp": 2, "subpage_pairs": 1},
+    ):
         shifted = build_model("shift", args.nf, args.nr, options=options)
         models["shift " + " ".join(f"{k}={v}" for k, v in options.items())] = shifted.eval()
-    pair = models["shift warp=2"], models["shift warp=2 row_bands=3"]
-    models["ensemble of the two"] = _Mean(*pair).eval()
+    w2, rb3 = models["shift warp=2"], models["shift warp=2 row_bands=3"]
+    sp = models["shift warp=2 subpage_pairs=1"]
+    models["ensemble warp=2 + row_bands=3"] = _Mean(w2, rb3).eval()
+    models["ensemble warp=2 + subpage_pairs=1"] = _Mean(w2, sp).eval()
+    models["ensemble of all three"] = _Mean(w2, rb3, sp).eval()
     x = torch.randn(1, args.nf, *input_shape(args.nr))
     for threads in (1, 2):
         torch.set_num_threads(threads)
