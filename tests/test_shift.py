@@ -121,14 +121,20 @@ def test_the_chosen_costs_are_the_search_costs_at_the_minimum_and_its_neighbours
     _scramble(m, 7)
     torch.manual_seed(8)
     img = m.prefilter(m.subpage_images(torch.randn(4, 3, 24, 32)))
+    assert _chosen_costs_match(m, img)[..., 1].all()
+
+
+def _chosen_costs_match(m: MotionShiftNet, img: torch.Tensor) -> torch.Tensor:
+    """Asserts :meth:`~MotionShiftNet.chosen_costs` equals the search's costs at the
+    minimum and its neighbours; returns where those are finite."""
     with torch.no_grad():
         cost = m.costs(img)
     at = cost.argmin(-1).clamp(1, m.n_shifts - 2)
     want = cost.gather(-1, torch.stack([at - 1, at, at + 1], -1))
     got = m.chosen_costs(img, at)
     finite = torch.isfinite(want)
-    assert finite[..., 1].all()
     torch.testing.assert_close(got[finite], want[finite], rtol=1e-4, atol=1e-6)
+    return finite
 
 
 def test_shift_does_not_change_with_the_scene_contrast_or_temperature() -> None:
@@ -396,14 +402,7 @@ def test_subpage_pairs_chosen_costs_and_gradient() -> None:
     _scramble(m, 7)
     x = torch.cat([_subpages_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
     img = m.prefilter(m.resample(m.subpage_images(x)))
-    img = img.reshape(3, 6, 1, 24, 32)
-    with torch.no_grad():
-        cost = m.costs(img)
-    at = cost.argmin(-1).clamp(1, m.n_shifts - 2)
-    want = cost.gather(-1, torch.stack([at - 1, at, at + 1], -1))
-    got = m.chosen_costs(img, at)
-    finite = torch.isfinite(want)
-    torch.testing.assert_close(got[finite], want[finite], rtol=1e-4, atol=1e-6)
+    assert _chosen_costs_match(m, img.reshape(3, 6, 1, 24, 32))[..., 1].all()
     loss = ((m(x) - torch.tensor([0.1, -0.3, 0.5])) ** 2).sum()
     loss.backward()
     for name in ["taps", "log_weight", "log_gain", "warp", "warp_rows"]:
