@@ -31,15 +31,7 @@ def _scramble(m: MotionShiftNet, seed: int) -> None:
 
 def _moving(shift: float, nf: int = 3, seed: int = 3) -> torch.Tensor:
     """A smooth random scene moving ``shift`` px a frame to the right, (1, nf, 24, 32)."""
-    rng = np.random.default_rng(seed)
-    wide = rng.normal(size=(24, 160))
-    k = np.exp(-0.5 * (np.arange(-6, 7) / 1.5) ** 2)
-    wide = np.apply_along_axis(lambda r: np.convolve(r, k / k.sum(), "same"), 1, wide)
-    cols = np.arange(160.0)
-    frames = [
-        np.stack([np.interp(cols[60:92] - t * shift, cols, row) for row in wide]) for t in range(nf)
-    ]
-    return torch.from_numpy(np.stack(frames)[None]).float()
+    return torch.cat([_moving_at(shift, t, seed) for t in range(nf)], 1)
 
 
 @pytest.mark.parametrize("pattern", ["chess", "interleaved"])
@@ -324,7 +316,7 @@ def _subpages_moving(shift: float, offset: float = 0.0, seed: int = 3) -> torch.
 
 
 def _moving_at(shift: float, t: float, seed: int) -> torch.Tensor:
-    """:func:`_moving`'s scene at time ``t`` frames, (1, 1, 24, 32)."""
+    """The scene of :func:`_moving` at time ``t`` frames (any real ``t``), (1, 1, 24, 32)."""
     rng = np.random.default_rng(seed)
     wide = rng.normal(size=(24, 160))
     k = np.exp(-0.5 * (np.arange(-6, 7) / 1.5) ** 2)

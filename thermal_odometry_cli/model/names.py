@@ -62,7 +62,7 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
             0,
             1,
             "1: every pair of frames weighs alike (the confidences weigh the regions of a "
-            "pair, so each pair counts once in the heading",
+            "pair among themselves), so each pair counts once in the heading",
         ),
         "subpage_pairs": ModelOption(
             0,

@@ -165,8 +165,9 @@ class MotionShiftNet(nn.Module):
             raise ValueError(f"warp must be 0, 1 or 2, got {warp!r}")
         self.warp = nn.Parameter(torch.zeros(WARP_TERMS)) if warp else None
         self.warp_rows = nn.Parameter(torch.zeros(WARP_2D_TERMS)) if int(warp) == 2 else None
-        # each pair of frames weighs 1 / (nf - 1): summed over the windows that share it, a
-        # pair's displacement then counts once in the heading, whatever the confidences
+        # each pair weighs 1 / pairs (nf - 1 pairs of frames; 2 nf - 1 with subpage_pairs):
+        # summed over the windows that share it, a pair's displacement then counts once in
+        # the heading, whatever the confidences
         self.pair_mean = pair_mean
         pairs_per_s = NOMINAL_FPS * (2 if self.sub_pairs else 1)
         self.gain0 = NOMINAL_DEG_PER_PX * nr * pairs_per_s / OUTPUT_SCALE_DPS
