@@ -201,10 +201,13 @@ def test_the_learned_lens_is_the_identity_until_trained_and_undoes_a_lens() -> N
     assert (f1[..., 0] < 0.5 * f0[..., 0]).all(), (f0[..., 0], f1[..., 0])
 
 
+@pytest.mark.parametrize("zero_mean", [False, True])
 @pytest.mark.parametrize("bands", [(1, 1), (3, 2)])
-def test_the_search_costs_are_the_same_without_ffts(bands: tuple[int, int]) -> None:
+def test_the_search_costs_are_the_same_without_ffts(
+    bands: tuple[int, int], zero_mean: bool
+) -> None:
     """The exported graph computes every square (ONNX has no real FFT): the same costs."""
-    m = MotionShiftNet(3, 1, bands=bands)
+    m = MotionShiftNet(3, 1, bands=bands, zero_mean=zero_mean)
     _scramble(m, 10)
     torch.manual_seed(11)
     with torch.no_grad():
@@ -327,13 +330,20 @@ def _moving_at(shift: float, t: float, seed: int) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("pattern", ["chess", "interleaved"])
-@pytest.mark.parametrize(("bands", "warp"), [((1, 1), 0), ((3, 2), 1), ((3, 1), 2)])
+@pytest.mark.parametrize(
+    ("bands", "warp", "zero_mean", "seed"),
+    # (seed 6 draws, in one window of the last, two shifts 5 px apart whose costs are
+    # within 6e-8 of each other: the mirror's rounding picks the other one)
+    [((1, 1), 0, False, 6), ((3, 2), 1, False, 6), ((3, 1), 2, False, 6), ((3, 2), 2, True, 8)],
+)
 def test_subpage_pairs_give_the_negated_speed_for_the_mirrored_window_untrained(
-    pattern: str, bands: tuple[int, int], warp: int
+    pattern: str, bands: tuple[int, int], warp: int, zero_mean: bool, seed: int
 ) -> None:
-    m = MotionShiftNet(3, 1, pattern, bands=bands, warp=warp, subpage_pairs=True)
+    m = MotionShiftNet(
+        3, 1, pattern, bands=bands, warp=warp, subpage_pairs=True, zero_mean=zero_mean
+    )
     _scramble(m, 5)
-    torch.manual_seed(6)
+    torch.manual_seed(seed)
     x = torch.randn(32, 3, 24, 32)
     with torch.no_grad():
         y, mirrored = m(x), m(x.flip(m.mirror))
@@ -359,10 +369,12 @@ def test_subpage_pairs_measure_half_a_frames_motion_and_read_its_speed(shift: fl
     assert speed == pytest.approx(shift / 2 * 55 / 32 * 16, abs=0.15 * 55 / 32 * 16)
 
 
-def test_subpage_pairs_do_not_read_the_residual_chess_pattern() -> None:
+@pytest.mark.parametrize("zero_mean", [False, True])
+def test_subpage_pairs_do_not_read_the_residual_chess_pattern(zero_mean: bool) -> None:
     """Subpage 0 reads 0.3 warmer and subpage 1 0.3 cooler (the scene's RMS is about
-    0.2): each image less its mean, the offset cancels and the speed is the same."""
-    m = MotionShiftNet(3, 1, subpage_pairs=True)
+    0.2): each image less its mean (or, with ``zero_mean``, each overlap's difference
+    less its mean), the offset cancels and the speed is the same."""
+    m = MotionShiftNet(3, 1, subpage_pairs=True, zero_mean=zero_mean)
     with torch.no_grad():
         clean = m(_subpages_moving(6.0))
         chess = m(_subpages_moving(6.0, offset=0.3))
@@ -389,8 +401,9 @@ def test_subpage_pairs_cost_fewer_macs_and_are_counted_step_by_step() -> None:
     assert count_macs(at2) == count_macs(build_model("shift", 3, 2))
 
 
-def test_subpage_pairs_chosen_costs_and_gradient() -> None:
-    m = MotionShiftNet(3, 1, bands=(3, 2), warp=2, subpage_pairs=True)
+@pytest.mark.parametrize("zero_mean", [False, True])
+def test_subpage_pairs_chosen_costs_and_gradient(zero_mean: bool) -> None:
+    m = MotionShiftNet(3, 1, bands=(3, 2), warp=2, subpage_pairs=True, zero_mean=zero_mean)
     _scramble(m, 7)
     x = torch.cat([_subpages_moving(s, seed=i) for i, s in enumerate([2.3, -6.6, 9.5])])
     img = m.prefilter(m.resample(m.subpage_images(x)))
@@ -400,3 +413,87 @@ def test_subpage_pairs_chosen_costs_and_gradient() -> None:
     for name in ["taps", "log_weight", "log_gain", "warp", "warp_rows"]:
         g = getattr(m, name).grad
         assert g is not None and float(g.abs().sum()) > 0, name
+
+
+@pytest.mark.parametrize(("sub_pairs", "bands"), [(False, (1, 1)), (False, (3, 2)), (True, (3, 2))])
+def test_zero_mean_costs_are_the_weighted_variance_of_the_difference(
+    sub_pairs: bool, bands: tuple[int, int]
+) -> None:
+    """``zero_mean``: each region's cost at each shift, worked out here pixel by pixel, is
+    the weighted mean square of the difference over where the images overlap less the
+    square of its weighted mean; so an offset added to the later image changes no cost."""
+    m = MotionShiftNet(3, 1, bands=bands, subpage_pairs=sub_pairs, zero_mean=True)
+    _scramble(m, 21)
+    torch.manual_seed(22)
+    shape = (2, 6, 1, 24, 32) if sub_pairs else (2, 3, 2, 24, 32)
+    img = torch.randn(shape, dtype=torch.float64).float()
+    with torch.no_grad():
+        got = m.costs(img).numpy()
+        shifted = img.clone()
+        shifted[:, 1:] += 2.5  # every later image warmer: no cost changes
+        moved = m.costs(shifted).numpy()
+    w = m.pixel_weights().detach().double().numpy()
+    x, ms, hb, wb = img.double().numpy(), m.max_shift, 24 // bands[0], 32 // bands[1]
+    want = np.full(got.shape, np.inf)
+    for b_, p_, s_ in np.ndindex(x.shape[0], x.shape[1] - 1, x.shape[2]):
+        for j, r in np.ndindex(bands[1], bands[0]):
+            rows, cols = slice(r * hb, (r + 1) * hb), np.arange(j * wb, (j + 1) * wb)
+            for k in range(m.n_shifts):
+                src = cols + k - ms  # the later image's column for each earlier one
+                keep = (src >= 0) & (src < 32)
+                ww = w[rows][:, cols[keep]]
+                if ww.sum() < (0.5 - 1e-4) * w[rows][:, cols].sum():  # half the weight
+                    continue
+                e = x[b_, p_, s_, rows][:, cols[keep]]
+                later = x[b_, p_ + 1, s_, rows][:, src[keep]]
+                d = e - later
+                mean = (ww * d).sum() / ww.sum()
+                cost = (ww * d * d).sum() / ww.sum() - mean**2
+                want[b_, p_, m._region(j, s_, r), k] = cost
+    finite = np.isfinite(want)
+    assert (np.isfinite(got) == finite).all() and finite.any()
+    np.testing.assert_allclose(got[finite], want[finite], rtol=2e-4, atol=2e-5)
+    np.testing.assert_allclose(moved[finite], got[finite], rtol=2e-4, atol=2e-5)
+
+
+def test_zero_mean_reads_a_warm_object_entering_the_image_at_full_speed() -> None:
+    """A hot object enters the image as the scene moves 14 px a frame (7 px a subpage
+    pair, about 190 deg/s): each whole image less its mean, every pair's overlap is left
+    an offset that changes as the object comes in, and the displacement reads short;
+    each overlap's own mean taken out (``zero_mean``), it reads 7 px."""
+    shift = 14.0
+
+    def at(t: float) -> torch.Tensor:
+        scene = _moving_at(shift, t, seed=4)
+        cols = torch.arange(32.0) - (t * shift - 26.0)  # the object's left edge
+        return scene + 3.0 * torch.sigmoid(-cols)  # 3 degC warmer left of its edge
+
+    from thermal_odometry_cli.mlx90640 import subpage_mask
+
+    first = torch.cat([at(t) for t in range(3)], 1)
+    second = torch.cat([at(t + 0.5) for t in range(3)], 1)
+    x = torch.where(torch.from_numpy(subpage_mask("chess")), second, first)
+    errors = {}
+    for zero_mean in (False, True):
+        m = MotionShiftNet(3, 1, subpage_pairs=True, zero_mean=zero_mean)
+        with torch.no_grad():
+            d, _ = m.displacements(x)
+        errors[zero_mean] = float((d - shift / 2).abs().max())
+    assert errors[True] < 0.15, errors
+    assert errors[False] > 2 * errors[True] + 0.1, errors
+
+
+def test_zero_mean_macs_are_counted_step_by_step() -> None:
+    m = build_model("shift", 3, 1, options={"subpage_pairs": 1, "zero_mean": 1, "warp": 2})
+    assert isinstance(m, MotionShiftNet) and m.zero_mean
+    pairs, regions, hidden, shifts = 5, 1, 8, 21
+    by_hand = (
+        2 * pairs * regions * (4 * hidden + hidden)  # the rating MLP, window and mirror
+        + 6 * 24 * 32 * 6  # the lens
+        + 6 * 24 * 32 * 3  # the prefilter
+        + pairs * 24 * 32 * shifts * (2 + 2)  # squares, weights, both sums by band
+        + pairs * regions * shifts * 2  # each mean's square, taken out
+        + pairs * regions * 4
+        + 2 * pairs * regions * 3
+    )
+    assert count_macs(m) == by_hand <= 0.35 * PAPER_MACS_NF3_NR1

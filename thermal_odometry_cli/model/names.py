@@ -73,6 +73,15 @@ MODEL_OPTIONS: dict[str, dict[str, ModelOption]] = {
             "to 5/8 of max_shift; 0: against itself in the next frame (Nr=1 only; at Nr>1 "
             "frames are compared either way)",
         ),
+        "zero_mean": ModelOption(
+            0,
+            0,
+            1,
+            "1: each shift's cost is the variance of the difference over where the two "
+            "images overlap (its mean taken out there), so an offset between them costs "
+            "nothing; with subpage_pairs, in place of taking out each image's mean, which "
+            "reads the fastest windows short",
+        ),
     },
 }
 

@@ -25,10 +25,11 @@ in it can learn a scene:
 4. **Each region's displacement.** For every whole-pixel shift
    ``-max_shift..max_shift``, the weighted mean squared difference between the
    earlier frame's region and the later frame moved back by it, over where
-   they overlap (at least half the region); its minimum, refined by a
-   parabola through its neighbours (differentiable: the gradient reaches the
-   filter and the weights). A region is a band of rows, a band of columns and
-   a subpage of a pair of consecutive frames.
+   they overlap (at least half the region; with ``zero_mean``, less the square
+   of the difference's mean there, so an offset between the two costs nothing);
+   its minimum, refined by a parabola through its neighbours (differentiable:
+   the gradient reaches the filter and the weights). A region is a band of
+   rows, a band of columns and a subpage of a pair of consecutive frames.
 5. **How far to trust it.** A confidence per region from what its minimum
    looks like, not from the scene: the best cost against the typical one,
    the parabola's curvature against the typical cost (neither changes with
@@ -90,6 +91,12 @@ class MotionShiftNet(nn.Module):
             at high speeds), each image less its mean (the residual chess pattern, one
             offset per subpage, cancels); otherwise each subpage with itself in the next
             frame. Needs the subpages apart (Nr=1); at Nr>1 frames are compared.
+        zero_mean: Each shift's cost is the weighted variance of the difference over
+            where the two images overlap (its mean taken out there): an offset between
+            the two images of a pair costs nothing, and no image's mean is taken out
+            first (with ``subpage_pairs``, taking out each whole image's mean leaves the
+            overlap an offset that grows with the motion, since what enters the image is
+            not what leaves it, and reads the fastest windows short).
     """
 
     sub_masks: torch.Tensor
@@ -111,6 +118,7 @@ class MotionShiftNet(nn.Module):
         warp: int = 0,
         pair_mean: bool = False,
         subpage_pairs: bool = False,
+        zero_mean: bool = False,
     ) -> None:
         super().__init__()
         self.nf, self.nr, self.reading_pattern = nf, nr, reading_pattern
@@ -123,6 +131,7 @@ class MotionShiftNet(nn.Module):
         self.chess = self.subpages and reading_pattern == "chess"
         # subpage_pairs: the 2 nf subpage images in the order measured, each against the next
         self.sub_pairs = bool(subpage_pairs) and self.subpages
+        self.zero_mean = bool(zero_mean)
         if self.sub_pairs:
             self.max_shift = min(int(np.ceil(self.max_shift * HALF_PAIR_RANGE)), w - 1)
             self.n_shifts = 2 * self.max_shift + 1
@@ -305,21 +314,31 @@ class MotionShiftNet(nn.Module):
             sq = (earlier[..., None, :] - moved) ** 2 * seen
             per_row = sq @ banded.transpose(-1, -2)  # (B, P, S, H, shifts, J)
             sums = per_row.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
+            if self.zero_mean:  # and the differences themselves
+                lin = ((earlier[..., None, :] - moved) * seen) @ banded.transpose(-1, -2)
+                diffs = lin.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
         else:
             spec = torch.fft.rfft(padded, n=n)[..., None, :]  # (B, P, S, H, 1, F)
             spec2 = torch.fft.rfft(padded * padded, n=n)[..., None, :]
-            q = torch.fft.rfft(earlier[..., None, :] * banded, n=n)  # (B, P, S, H, J, F)
+            we = earlier[..., None, :] * banded  # (B, P, S, H, J, W)
+            q = torch.fft.rfft(we, n=n)  # (B, P, S, H, J, F)
             wq = torch.fft.rfft(banded, n=n)  # (H, J, F)
             both = spec2 * wq.conj() - 2 * spec * q.conj()
             both = both.reshape(b, p, s, r, hb, -1, n // 2 + 1).sum(4)
             corr = torch.fft.irfft(both, n=n)[..., :k]  # (B, P, S, R, J, shifts)
             # and sum w e^2 over the columns each shift sees
-            e2 = (earlier[..., None, :] ** 2 * banded).reshape(b, p, s, r, hb, -1, w).sum(4)
+            e2 = (earlier[..., None, :] * we).reshape(b, p, s, r, hb, -1, w).sum(4)
             sums = corr + e2 @ seen.T  # (B, P, S, R, J, shifts)
+            if self.zero_mean:  # sum w (e - L(x + k)): the same way, one power lower
+                wl = (spec * wq.conj()).reshape(b, p, s, r, hb, -1, n // 2 + 1).sum(4)
+                e1 = we.reshape(b, p, s, r, hb, -1, w).sum(4) @ seen.T
+                diffs = e1 - torch.fft.irfft(wl, n=n)[..., :k]
         wsum = banded.reshape(r, hb, -1, w).sum(1)  # (R, J, W)
         count = wsum @ seen.T  # (R, J, shifts)
         full = wsum.sum(-1, keepdim=True)  # (R, J, 1)
         mean = sums / count.clamp(min=1e-12)
+        if self.zero_mean:  # the variance of the difference: its mean's square out
+            mean = (mean - (diffs / count.clamp(min=1e-12)) ** 2).clamp(min=0)
         # half, less a rounding's worth: the mirror's half must pass as the window's does
         enough = count >= full * (0.5 - 1e-4)
         mean = torch.where(enough, mean, torch.inf)
@@ -347,9 +366,13 @@ class MotionShiftNet(nn.Module):
         band = self.band_masks.repeat_interleave(3, 0)  # (J * 3, W)
         wt = valid * band * self.pixel_weights().reshape(r, hb, 1, w)  # (B, P, S, R, hb, J*3, W)
         e = earlier.reshape(b, p, s, r, hb, 1, w)
-        sums = ((e - picked) ** 2 * wt).sum((4, 6))  # (B, P, S, R, J * 3)
+        diff = e - picked
+        sums = (diff**2 * wt).sum((4, 6))  # (B, P, S, R, J * 3)
         count = wt.sum((4, 6)).clamp(min=1e-12)
-        mean = (sums / count).reshape(b, p, s, r, j, 3).permute(0, 1, 4, 2, 3, 5)
+        mean = sums / count
+        if self.zero_mean:
+            mean = (mean - ((diff * wt).sum((4, 6)) / count) ** 2).clamp(min=0)
+        mean = mean.reshape(b, p, s, r, j, 3).permute(0, 1, 4, 2, 3, 5)
         return mean.reshape(b, p, self.n_regions, 3)
 
     def displacements(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -360,7 +383,8 @@ class MotionShiftNet(nn.Module):
         img = self.prefilter(self.resample(self.subpage_images(x.float())))
         if self.sub_pairs:  # (B, 2 nf, 1, H, W): the subpages in the order measured
             img = img.reshape(img.shape[0], -1, 1, self.h, self.w)
-            img = img - img.mean((-2, -1), keepdim=True)
+            if not self.zero_mean:  # (zero_mean: each overlap's own mean, in the costs)
+                img = img - img.mean((-2, -1), keepdim=True)
         ms = self.max_shift
         with torch.no_grad():  # the search: no gradient through the choice
             cost = self.costs(img)
@@ -413,12 +437,17 @@ class MotionShiftNet(nn.Module):
         ``warp=2``: three linear interpolations of two), the
         prefilter (one per tap pair and the centre, per pixel of every subpage image),
         the squared differences (a difference's square and its weight: 2 per pixel and
-        shift, every pair and subpage) and their sums by band, the parabolas (4 per
-        region) and the fusion (3 per region, twice)."""
+        shift, every pair and subpage) and their sums by band (with ``zero_mean``, the
+        weighted differences' sums by band too, and per region and shift the square of
+        their mean, taken out: 2), the parabolas (4 per region) and the fusion (3 per
+        region, twice)."""
         pixels = self.h * self.w
         prefilter = self.n_images * pixels * (TAPS // 2 + 1)
-        squares = self.n_pairs * self.n_sub * pixels * self.n_shifts * (2 + self.col_bands)
+        sums = self.col_bands * (2 if self.zero_mean else 1)
+        squares = self.n_pairs * self.n_sub * pixels * self.n_shifts * (2 + sums)
         regions = self.n_pairs * self.n_regions
+        if self.zero_mean:
+            squares += regions * self.n_shifts * 2
         per_pixel = 0 if self.warp is None else 2 if self.warp_rows is None else 6
         lens = self.n_images * pixels * per_pixel
         return lens + prefilter + squares + regions * 4 + 2 * regions * 3

@@ -59,6 +59,7 @@ def build_model(
             "warp": int(o["warp"]),
             "pair_mean": bool(o["pair_mean"]),
             "subpage_pairs": bool(o["subpage_pairs"]),
+            "zero_mean": bool(o["zero_mean"]),
         }
         return MotionShiftNet(nf, nr, reading_pattern, **shared, **switches)
     return MotionCorrNet(nf, nr, reading_pattern, **shared, pair_head=bool(o["pair_head"]))
