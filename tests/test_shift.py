@@ -497,3 +497,36 @@ def test_zero_mean_macs_are_counted_step_by_step() -> None:
         + 2 * pairs * regions * 3
     )
     assert count_macs(m) == by_hand <= 0.35 * PAPER_MACS_NF3_NR1
+
+
+def test_refit_gain_sets_the_curve_flat_and_fits_the_labels_gain() -> None:
+    """A model whose learned gain curve bends, refitted on two acquisitions labelled 1.07
+    times its flat speeds (and one failed window labelled 0, which the robust fit gives
+    no weight): its curve is flat, its gain 1.07 times, it reads the labels, and it is
+    still odd under the mirror."""
+    import copy
+
+    from thermal_odometry_cli.evaluation.estimators import predict
+    from thermal_odometry_cli.training.gain import refit_gain
+
+    m = MotionShiftNet(3, 1)
+    _scramble(m, 31)
+    with torch.no_grad():
+        m.gain_curve.copy_(torch.tensor([0.4, -0.5]))
+    shifts = ([2.0, -5.0, 9.0, 3.5], [-11.0, 4.0, 7.0, -1.5])
+    xs = [np.concatenate([_moving(s, seed=i).numpy() for i, s in enumerate(a)]) for a in shifts]
+    flat = copy.deepcopy(m)
+    flat.flatten_gain(1.0)
+    bent = predict(m, 1.0, xs[0])
+    labels = [1.07 * predict(flat, 1.0, x).astype(np.float64) for x in xs]
+    assert np.abs(bent - labels[0] / 1.07).max() > 1.0  # the curve mattered
+    labels[1][0] = 0.0  # a window the search failed on
+    fit = refit_gain(m, 1.0, zip(xs, labels, strict=True))
+    assert fit.gain == pytest.approx(1.07, rel=1e-5) and fit.n_outliers == 1
+    assert not fit.offsets_used and bool((m.gain_curve == 0).all())
+    np.testing.assert_allclose(predict(m, 1.0, xs[0]), labels[0], rtol=1e-4, atol=1e-3)
+    with torch.no_grad():
+        x = torch.from_numpy(xs[1])
+        torch.testing.assert_close(m(x.flip(m.mirror)), -m(x), atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="positive"):
+        m.flatten_gain(0.0)

@@ -141,7 +141,9 @@ def _predict(params: np.ndarray, e: np.ndarray) -> np.ndarray:
     return np.asarray(_design(e, len(params) > 1) @ params)
 
 
-def fit_gain(estimate: np.ndarray, label: np.ndarray, group: np.ndarray) -> GainFit:
+def fit_gain(
+    estimate: np.ndarray, label: np.ndarray, group: np.ndarray, *, offsets: bool = True
+) -> GainFit:
     """Fit the gain, and the offsets by sign where they help, by robust least squares.
 
     The offsets are kept when leaving each group (acquisition) out in turn,
@@ -153,6 +155,7 @@ def fit_gain(estimate: np.ndarray, label: np.ndarray, group: np.ndarray) -> Gain
         estimate: (N,) raw speed estimates (deg/s).
         label: (N,) the labels (deg/s).
         group: (N,) which acquisition each window belongs to.
+        offsets: False: the gain alone, the offsets not tried.
 
     Raises:
         CalibrationError: no windows, or every estimate is 0 (nothing to scale).
@@ -185,7 +188,7 @@ def fit_gain(estimate: np.ndarray, label: np.ndarray, group: np.ndarray) -> Gain
             "the baseline estimated no motion on any training window: there is no gain to fit"
         )
     groups = np.unique(group)
-    if len(groups) < 2:
+    if len(groups) < 2 or not offsets:
         params, w = _solve(e, y, False)
         return GainFit(float(params[0]), n_outliers=int((w == 0).sum()))
     errors: dict[bool, list[np.ndarray]] = {False: [], True: []}

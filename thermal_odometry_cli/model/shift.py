@@ -424,6 +424,17 @@ class MotionShiftNet(nn.Module):
         curve = 1 + self.gain_curve[0] * u + self.gain_curve[1] * u * u  # even in d
         return (w * self.gain0 * self.log_gain.exp() * curve * d).sum((-1, -2))
 
+    def flatten_gain(self, gain: float) -> None:
+        """The learned gain curve set flat (``c = 1`` at every ``|d|``) and every region's
+        gain multiplied by ``gain``: the speed is then ``gain`` times the confidence-weighted
+        mean displacement at the regions' own gains, a line through zero in it
+        (:func:`~thermal_odometry_cli.training.gain.refit_gain` fits ``gain``)."""
+        if not gain > 0:
+            raise ValueError(f"the gain must be positive, got {gain!r}")
+        with torch.no_grad():
+            self.gain_curve.zero_()
+            self.log_gain.add_(float(np.log(gain)))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, nf, H, W) -> (B,) predicted speed / 200 (odd under the mirror, exactly)."""
         d, feats = self.displacements(x)

@@ -1,0 +1,50 @@
+"""A ``shift`` model's gain, refitted as the classical baseline's is.
+
+``shift`` learns a gain curve in ``|d|`` (docs/training.md) with the rest of it, by the
+training loss. Most of its training windows are indoor, where the large errors are
+failures of the search (a spurious minimum far from the true one), and the loss lowers
+them by lowering the gain at large ``|d|``: measured on the realistic paper preset, the
+learned curve rises to about 1.04 at ``|d| = 0.4 max_shift`` and falls to 0.93 at
+``max_shift``, so a garden's fastest windows, whose displacements are right, read short
+(docs/results.md). :func:`refit_gain` sets the curve flat and fits one gain to the
+training windows by the baseline's robust least squares
+(:func:`~thermal_odometry_cli.evaluation.calibration.fit_gain`: Tukey's bisquare, so a
+failed window gets no weight instead of pulling the gain), on the same acquisitions the
+model was trained on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from thermal_odometry_cli.evaluation.calibration import GainFit, fit_gain
+from thermal_odometry_cli.evaluation.estimators import predict
+from thermal_odometry_cli.model.shift import MotionShiftNet
+
+
+def refit_gain(
+    model: MotionShiftNet, scale: float, windows: Iterable[tuple[np.ndarray, np.ndarray]]
+) -> GainFit:
+    """Set ``model``'s gain curve flat and its gain to the robust fit on ``windows``.
+
+    Args:
+        model: A trained ``shift`` model (changed in place: :meth:`MotionShiftNet.flatten_gain`).
+        scale: Its normalisation scale (the checkpoint's).
+        windows: Each acquisition's raw windows (N, nf, H, W) in degC and labels (N,)
+            deg/s, one pair an acquisition (the fit's groups).
+
+    Returns:
+        The fit of the labels on the flat model's speeds (the gain alone, no offsets):
+        the factor the regions' gains were multiplied by.
+    """
+    model.flatten_gain(1.0)
+    estimates, labels, groups = [], [], []
+    for i, (x, y) in enumerate(windows):
+        estimates.append(predict(model, scale, x).astype(np.float64))
+        labels.append(np.asarray(y, np.float64))
+        groups.append(np.full(len(labels[-1]), i))
+    fit = fit_gain(*(np.concatenate(v) for v in (estimates, labels, groups)), offsets=False)
+    model.flatten_gain(fit.gain)
+    return fit
