@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.model.shift import MotionShiftNet
 from thermal_odometry_cli.model.zoo import build_model, count_macs
 from thermal_odometry_cli.training.fit import TrainConfig, train
@@ -169,6 +171,47 @@ def test_shift_trained_on_tiny_beats_the_mean_and_mirrors(
 ) -> None:
     model = assert_beats_the_mean_and_mirrors(shift_run, tiny_with_folds, "shift")
     assert isinstance(model, MotionShiftNet)
+
+
+def test_refit_gain_in_training_is_the_trained_run_refitted(
+    shift_run: Path, tiny_with_folds: Path, tmp_path: Path
+) -> None:
+    """``refit_gain``: the run is ``shift_run`` (the same recipe without it) with its gain
+    refitted on the fold's training acquisitions, recorded in run.json; it is part of
+    the recipe, and a model without a gain curve refuses it."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.split import fold
+    from thermal_odometry_cli.dataset.windows import make_windows
+    from thermal_odometry_cli.evaluation.estimators import predict
+    from thermal_odometry_cli.model.checkpoint import TrainingError, load_model, read_run_info
+    from thermal_odometry_cli.training.gain import refit_gain
+
+    config = TrainConfig(
+        data=tiny_with_folds, runs=tmp_path, fold=1, epochs=3, model="shift", augment=True
+    )
+    r = train(replace(config, refit_gain=True))
+    assert r.gain_refit["gain"] > 0 and r.to_dict()["gain_refit"] == r.gain_refit
+    info = read_run_info(r.run_dir)
+    assert info is not None and info["recipe"]["refit_gain"] is True
+    assert "refit_gain" not in config.recipe()  # at its default, runs before it are the same
+    train_ids = list(fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds).train)
+    assert info["gain_refit"]["acquisitions"] == train_ids
+    plain, scale = load_model(shift_run / "checkpoint.pt")
+    assert isinstance(plain, MotionShiftNet)
+    wins = [
+        make_windows(load_frames(tiny_with_folds, acquisitions=[a], pixels="celsius"), 3, 1)
+        for a in train_ids
+    ]
+    fit = refit_gain(plain, scale, ((w.x, w.y) for w in wins))
+    assert fit.gain == pytest.approx(r.gain_refit["gain"], rel=1e-6)
+    refitted, _ = load_model(r.run_dir / "checkpoint.pt")
+    assert bool((refitted.gain_curve == 0).all())
+    np.testing.assert_allclose(
+        predict(refitted, scale, wins[0].x), predict(plain, scale, wins[0].x), atol=1e-4
+    )
+    assert train(replace(config, refit_gain=True)).skipped
+    with pytest.raises(TrainingError, match="has none"):
+        TrainConfig(data=tiny_with_folds, model="paper", refit_gain=True)
 
 
 def test_the_learned_lens_is_the_identity_until_trained_and_undoes_a_lens() -> None:

@@ -305,6 +305,13 @@ def _folds(data: Path, fold: str) -> list[int]:
     help="Train on a window at every frame, accelerations and reversals included, "
     "labelled from the servo's angle track (not the paper's recipe).",
 )
+@click.option(
+    "--refit-gain",
+    is_flag=True,
+    help="--model shift: after the last epoch, set its learned gain curve flat and fit one "
+    "gain to the training windows by the calibrated baseline's robust least squares (the "
+    "curve, fitted mostly on indoor failures, reads fast gardens short; docs/training.md).",
+)
 @device_options
 @click.option("--resume", is_flag=True, help="Continue interrupted runs.")
 @data_option
@@ -327,6 +334,7 @@ def train(
     augment: bool,
     inner_val: bool,
     every_frame: bool,
+    refit_gain: bool,
     device: str,
     precision: str,
     resume: bool,
@@ -407,6 +415,7 @@ def train(
             model_options=options,
             inner_val=inner_val,
             every_frame=every_frame,
+            refit_gain=refit_gain,
         )
         r = run_train(config, show_progress=show, on_estimate=estimate)
         done.append(r.to_dict())
@@ -430,6 +439,18 @@ def train(
                     "  by environment, after the last epoch: "
                     + ", ".join(f"{e} {v[-1]:.2f}" for e, v in r.inner_val_rmse_by_env.items())
                 )
+        if r.gain_refit:
+            after = r.gain_refit.get("inner_val")
+            click.echo(
+                f"  gain refitted: x{r.gain_refit['gain']:.4f}, the gain curve flat"
+                + (
+                    f"; inner validation RMSE after it {after['rmse']:.2f} deg/s ("
+                    + ", ".join(f"{e} {v:.2f}" for e, v in after["rmse_by_environment"].items())
+                    + ")"
+                    if after
+                    else ""
+                )
+            )
     if as_json:
         echo_json({"nf": nf, "nr": nr, "model": model, "data": str(data), "runs": done})
 

@@ -50,6 +50,7 @@ _LATER_KEYS: dict[str, Any] = {
     "inner_val": False,
     "every_frame": False,
     "model_options": {},
+    "refit_gain": False,
 }
 
 
@@ -85,6 +86,11 @@ class TrainConfig:
             included, labelled from the servo's angle track
             (:func:`~thermal_odometry_cli.dataset.windows.every_frame_windows`)
             instead of the segments' windows and speeds (part of the recipe).
+        refit_gain: After the last epoch, a ``shift`` model's learned gain curve set
+            flat and its gain fitted by the calibrated baseline's robust least squares
+            on the segment windows it was trained on (:func:`.gain.refit_gain`; part of
+            the recipe). With ``inner_val``, the inner validation's RMSE is recorded
+            again after it.
     """
 
     data: Path = Path("data")
@@ -105,6 +111,7 @@ class TrainConfig:
     inner_val: bool = False
     every_frame: bool = False
     model_options: dict[str, int] = field(default_factory=dict)
+    refit_gain: bool = False
 
     def __post_init__(self) -> None:
         from thermal_odometry_cli.dataset.windows import check_nf_nr
@@ -114,6 +121,11 @@ class TrainConfig:
         if problem:
             raise TrainingError(problem)
 
+        if self.refit_gain and self.model != "shift":
+            raise TrainingError(
+                f"--refit-gain refits the gain curve of --model shift; --model {self.model} "
+                "has none"
+            )
         check_nf_nr(self.nf, self.nr)
         if self.nf < 2:
             raise TrainingError(NF_MIN_REASON)
@@ -171,6 +183,7 @@ class RunResult:
     fold: int = field(kw_only=True)
     inner_val_rmse: list[float] = field(default_factory=list, kw_only=True)
     inner_val_rmse_by_env: dict[str, list[float]] = field(default_factory=dict, kw_only=True)
+    gain_refit: dict[str, Any] = field(default_factory=dict, kw_only=True)
 
     def to_dict(self) -> dict[str, Any]:
         """One run of ``todo train --json`` (no seconds for a run finished before)."""
@@ -190,6 +203,7 @@ class RunResult:
                 if self.inner_val_rmse_by_env
                 else {}
             ),
+            **({"gain_refit": self.gain_refit} if self.gain_refit else {}),
         }
 
 
@@ -321,7 +335,8 @@ def train(
         )
     if info is not None:
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
-        if info.get("epochs_done") == config.epochs and same:
+        refitted = not config.refit_gain or "gain_refit" in info  # the last step done
+        if info.get("epochs_done") == config.epochs and same and refitted:
             return RunResult(
                 out,
                 config.epochs,
@@ -334,6 +349,7 @@ def train(
                 inner_val_rmse_by_env=dict(
                     info.get("inner_validation", {}).get("rmse_by_environment", {})
                 ),
+                gain_refit=_refit_record(info),
             )
         if not config.resume:
             raise TrainingError(
@@ -447,6 +463,9 @@ def train(
                 bar.set_postfix_str(f"loss {losses[-1]:.5f}, inner val {val_rmse[-1]:.2f} deg/s")
             _save(out, model, opt, gen, epoch + 1, losses, epoch_seconds, run_info)
         bar.close()
+        if config.refit_gain:
+            _refit(config, fit_ids, model, norm.scale, val, run_info)
+            _save(out, model, opt, gen, config.epochs, losses, epoch_seconds, run_info)
         return RunResult(
             out,
             config.epochs,
@@ -457,7 +476,53 @@ def train(
             fold=config.fold,
             inner_val_rmse=val_rmse,
             inner_val_rmse_by_env=val_by_env,
+            gain_refit=_refit_record(run_info),
         )
+
+
+def _refit_record(info: dict[str, Any]) -> dict[str, Any]:
+    """``refit_gain``'s gain, and the inner validation's RMSE after it where there is one
+    (empty without ``refit_gain``)."""
+    if "gain_refit" not in info:
+        return {}
+    after = info.get("inner_validation", {}).get("refitted", {})
+    return {"gain": info["gain_refit"]["gain"], **({"inner_val": after} if after else {})}
+
+
+def _refit(
+    config: TrainConfig,
+    fit_ids: list[str],
+    model: Any,
+    scale: float,
+    val: tuple[Any, Any, Any] | None,
+    run_info: dict[str, Any],
+) -> None:
+    """``refit_gain``: the gain refitted on each training acquisition's segment windows
+    (on the CPU), recorded in ``run_info`` with the inner validation's RMSE after it."""
+    from thermal_odometry_cli.dataset.reader import load_frames
+    from thermal_odometry_cli.dataset.windows import make_windows
+    from thermal_odometry_cli.training.gain import refit_gain
+
+    device = next(model.parameters()).device
+    model.cpu().eval()
+
+    def windows() -> Iterator[tuple[Any, Any]]:
+        for a in fit_ids:
+            w = make_windows(
+                load_frames(config.data, acquisitions=[a], pixels="celsius"), config.nf, config.nr
+            )
+            yield w.x, w.y
+
+    fit = refit_gain(model, scale, windows())
+    model.to(device)
+    run_info["gain_refit"] = {
+        "gain": fit.gain,
+        "n_outliers": fit.n_outliers,
+        "acquisitions": list(fit_ids),
+    }
+    if val is not None:
+        overall, by_env = _rmse(model, *val)
+        run_info["inner_validation"]["refitted"] = {"rmse": overall, "rmse_by_environment": by_env}
 
 
 def _windows(config: TrainConfig, ids: list[str]) -> Any:
