@@ -12,7 +12,11 @@ For each inner acquisition and candidate: the RMSE (deg/s) on its segment window
 then, for the garden and for the indoor acquisitions, the geometric mean over them of each
 candidate's RMSE ratio to the first run's (docs/results.md's rule; over two folds, with as
 many inner acquisitions each, the square root of the product of the two folds' means). The
-runs must be of one fold, with the same inner acquisitions. The numbers are simulated.
+runs must be of one fold, with the same inner acquisitions. With ``--refit-gain``, each
+``shift`` run's gain is first refitted on its own inner training acquisitions
+(:func:`~thermal_odometry_cli.training.gain.refit_gain`, as ``todo train --refit-gain``
+does), and every candidate is compared with the first run as trained. The numbers are
+simulated.
 """
 
 from __future__ import annotations
@@ -20,22 +24,42 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from thermal_odometry_cli.dataset.reader import load_frames
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.windows import make_windows
-from thermal_odometry_cli.evaluation.estimators import ensemble_estimator, load_estimator
+from thermal_odometry_cli.evaluation.estimators import (
+    Estimator,
+    ensemble_estimator,
+    load_estimator,
+    predict,
+)
 from thermal_odometry_cli.evaluation.metrics import window_heading_errors
-from thermal_odometry_cli.model.checkpoint import read_run_info
+from thermal_odometry_cli.model.checkpoint import CHECKPOINT_FILE, load_model, read_run_info
+from thermal_odometry_cli.training.gain import refit_gain
+
+
+def _refitted(run: Path, info: Any, inner: list[str], data: Path) -> Estimator:
+    """The run's estimator with its gain refitted on its inner training acquisitions."""
+    model, scale = load_model(run / CHECKPOINT_FILE)
+    fit_on = [a for a in info["train_acquisitions"] if a not in inner]
+    windows = (
+        make_windows(load_frames(data, acquisitions=[a], pixels="celsius"), 3, 1) for a in fit_on
+    )
+    refit_gain(model, scale, ((w.x, w.y) for w in windows))
+    return replace(load_estimator(run), _predict=lambda x: predict(model, scale, x))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True)
     ap.add_argument("runs", type=Path, nargs="+", help="--inner-val run directories, one fold")
+    ap.add_argument("--refit-gain", action="store_true", help="each run also refitted")
     args = ap.parse_args()
     infos = [read_run_info(r) for r in args.runs]
     inner = [(i or {}).get("inner_validation", {}).get("acquisitions") for i in infos]
@@ -46,6 +70,10 @@ def main() -> None:
     if len(members) > 1:
         ensemble_estimator(members)  # refuses runs of other folds, data or windows
     names = [str(r) for r in args.runs]
+    if args.refit_gain:  # the refitted runs as candidates of their own, after the runs
+        pairs = zip(args.runs, infos, strict=True)
+        members += [_refitted(r, info, inner[0], args.data) for r, info in pairs]
+        names += [f"{r} refitted" for r in args.runs]
     # each candidate: the members it averages (one alone, or a subset: todo eval's mean)
     cands = {names[k]: (k,) for k in range(len(members))}
     for n in range(2, len(members) + 1):

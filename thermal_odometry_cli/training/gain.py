@@ -3,10 +3,12 @@
 ``shift`` learns a gain curve in ``|d|`` (docs/training.md) with the rest of it, by the
 training loss. Most of its training windows are indoor, where the large errors are
 failures of the search (a spurious minimum far from the true one), and the loss lowers
-them by lowering the gain at large ``|d|``: measured on the realistic paper preset, the
-learned curve rises to about 1.04 at ``|d| = 0.4 max_shift`` and falls to 0.93 at
-``max_shift``, so a garden's fastest windows, whose displacements are right, read short
-(docs/results.md). :func:`refit_gain` sets the curve flat and fits one gain to the
+them by lowering the gain at large ``|d|``. Measured on the realistic paper preset
+(``warp=2 subpage_pairs=1 zero_mean=1``, garden folds 13 and 14), the learned curve rises
+to 1.04 at ``|d| = 0.4 max_shift`` and falls to 0.93-0.95 at ``max_shift``, while the
+search's displacements over the nominal motion stay within 0.93-0.97 from 80 to 200
+deg/s: a garden's fastest windows, whose displacements are right, read short
+(docs/training.md). :func:`refit_gain` sets the curve flat and fits one gain to the
 training windows by the baseline's robust least squares
 (:func:`~thermal_odometry_cli.evaluation.calibration.fit_gain`: Tukey's bisquare, so a
 failed window gets no weight instead of pulling the gain), on the same acquisitions the
