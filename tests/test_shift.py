@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -183,7 +184,12 @@ def test_refit_gain_in_training_is_the_trained_run_refitted(
     from thermal_odometry_cli.dataset.split import fold
     from thermal_odometry_cli.dataset.windows import make_windows
     from thermal_odometry_cli.evaluation.estimators import predict
-    from thermal_odometry_cli.model.checkpoint import TrainingError, load_model, read_run_info
+    from thermal_odometry_cli.model.checkpoint import (
+        TrainingError,
+        load_model,
+        read_run_info,
+        write_run_info,
+    )
     from thermal_odometry_cli.training.gain import refit_gain
 
     config = TrainConfig(
@@ -210,6 +216,14 @@ def test_refit_gain_in_training_is_the_trained_run_refitted(
         predict(refitted, scale, wins[0].x), predict(plain, scale, wins[0].x), atol=1e-4
     )
     assert train(replace(config, refit_gain=True)).skipped
+    # stopped after the last epoch, before the refit: --resume refits, and only then
+    info.pop("gain_refit")
+    write_run_info(r.run_dir, info)
+    shutil.copyfile(shift_run / "checkpoint.pt", r.run_dir / "checkpoint.pt")
+    with pytest.raises(TrainingError, match="--resume"):
+        train(replace(config, refit_gain=True))
+    again = train(replace(config, refit_gain=True, resume=True))
+    assert not again.skipped and again.gain_refit["gain"] == pytest.approx(fit.gain, rel=1e-6)
     with pytest.raises(TrainingError, match="has none"):
         TrainConfig(data=tiny_with_folds, model="paper", refit_gain=True)
 

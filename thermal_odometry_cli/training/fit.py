@@ -88,9 +88,9 @@ class TrainConfig:
             instead of the segments' windows and speeds (part of the recipe).
         refit_gain: After the last epoch, a ``shift`` model's learned gain curve set
             flat and its gain fitted by the calibrated baseline's robust least squares
-            on the segment windows it was trained on (:func:`.gain.refit_gain`; part of
-            the recipe). With ``inner_val``, the inner validation's RMSE is recorded
-            again after it.
+            on the segment windows of the acquisitions it was trained on
+            (:func:`.gain.refit_gain`; part of the recipe). With ``inner_val``, the
+            inner validation's RMSE is recorded again after it.
     """
 
     data: Path = Path("data")
@@ -428,6 +428,12 @@ def train(
             "threads": threads,
             "device": device.type,
         }
+        if val is not None and val_rmse:  # resumed: the epochs' record so far
+            run_info["inner_validation"] = {
+                "acquisitions": val_ids,
+                "rmse": val_rmse,
+                "rmse_by_environment": val_by_env,
+            }
         if on_estimate is not None and start_epoch < config.epochs:
             per_step = time_steps(model, config.lr, x, y, config.batch_size, bf16=bf16, aug=aug)
             steps = -(-n // config.batch_size) * (config.epochs - start_epoch)
