@@ -1,7 +1,8 @@
 """What refitting a ``shift`` run's gain as the baseline's is fitted is worth: each run's
 RMSE as trained and after :func:`~thermal_odometry_cli.training.gain.refit_gain` (the gain
 curve flat, one gain fitted by the baseline's robust least squares on the run's own
-training acquisitions), alone and in ensembles.
+training acquisitions), alone and in ensembles; on held-out folds, the heading error
+after 60 s over every frame too.
 
 Run on demand (not part of the test suite):
 
@@ -33,6 +34,7 @@ from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.dataset.windows import make_windows
 from thermal_odometry_cli.evaluation.estimators import predict
+from thermal_odometry_cli.evaluation.metrics import window_heading_errors
 from thermal_odometry_cli.model.checkpoint import load_model, read_run_info, run_dir
 from thermal_odometry_cli.model.shift import MotionShiftNet
 from thermal_odometry_cli.training.gain import refit_gain
@@ -50,16 +52,32 @@ class _Windows:
             self.cache[acquisition] = make_windows(frames, 3, 1)
         return self.cache[acquisition]
 
+    def every(self, acquisition: str) -> tuple[Any, np.ndarray, np.ndarray]:
+        """The acquisition's window at every frame, where its segment windows are among
+        them, and its angle track (deg)."""
+        frames = load_frames(self.data, acquisitions=[acquisition], pixels="celsius")
+        every = make_windows(frames, 3, 1, segments=False)
+        at = np.searchsorted(every.start, self(acquisition).start)
+        return every, at, frames.angle_deg.astype(np.float64)
 
-def _both(run: Path, fit_on: list[str], test: list[str], windows: _Windows) -> tuple[Any, ...]:
-    """A run's speeds on each ``test`` acquisition, as trained and refitted, and the gain."""
+
+def _both(
+    run: Path, fit_on: list[str], xs: dict[str, np.ndarray], windows: _Windows
+) -> tuple[Any, ...]:
+    """A run's speeds on each acquisition's windows ``xs``, as trained and refitted, and
+    the gain."""
     model, scale = load_model(run / "checkpoint.pt")
     if not isinstance(model, MotionShiftNet):
         raise SystemExit(f"{run} is not a shift run")
-    before = {a: predict(model, scale, windows(a).x) for a in test}
+    before = {a: predict(model, scale, x) for a, x in xs.items()}
     fit = refit_gain(model, scale, ((windows(a).x, windows(a).y) for a in fit_on))
-    after = {a: predict(model, scale, windows(a).x) for a in test}
+    after = {a: predict(model, scale, x) for a, x in xs.items()}
     return before, after, fit.gain
+
+
+def _heading(angle: np.ndarray, starts: np.ndarray, speeds: np.ndarray, fps: float) -> float:
+    """The heading error (deg) after 60 s of the speeds of the windows at ``starts``."""
+    return window_heading_errors(angle, 3, starts, speeds.astype(np.float64), fps, (60.0,))["60s"]
 
 
 def _rmse(p: np.ndarray, y: np.ndarray) -> float:
@@ -84,7 +102,7 @@ def main() -> None:
             if not inner:
                 raise SystemExit(f"{run} is not an --inner-val run")
             fit_on = [a for a in info["train_acquisitions"] if a not in inner]
-            before, after, gain = _both(run, fit_on, inner, windows)
+            before, after, gain = _both(run, fit_on, {a: windows(a).x for a in inner}, windows)
             for a in inner:
                 y = windows(a).y
                 print(
@@ -96,7 +114,12 @@ def main() -> None:
     m = Manifest.read(args.data)
     listed = [int(f["fold"]) for f in (m.folds or {}).get("folds", [])]
     names = [str(r) for r in args.runs] + (["mean of them"] if len(args.runs) > 1 else [])
-    print("| fold | held out | " + " | ".join(f"{n}: as trained / refitted" for n in names) + " |")
+    fps = m.sensor.fps
+    print(
+        "| fold | held out | "
+        + " | ".join(f"{n}: RMSE / heading 60 s, as trained; refitted" for n in names)
+        + " |"
+    )
     print("|---|---|" + "---|" * len(names))
     rows = []
     for k in _folds(args.folds, listed):
@@ -106,19 +129,30 @@ def main() -> None:
             print(f"| {k} | {f.test[0]} | (not every run has this fold) |")
             continue
         test, y = f.test[0], windows(f.test[0]).y
-        got = [_both(d, list(f.train), [test], windows) for d in dirs]
+        every, at, angle = windows.every(test)
+        got = [_both(d, list(f.train), {test: every.x}, windows) for d in dirs]
         pairs = [(b[test], a[test]) for b, a, _ in got]
         if len(pairs) > 1:
             pairs.append(tuple(np.mean([p[i] for p in pairs], 0) for i in (0, 1)))  # type: ignore[arg-type]
-        row = [(_rmse(b, y), _rmse(a, y)) for b, a in pairs]
+        start = every.start
+        row = [
+            (
+                _rmse(b[at], y),
+                _rmse(a[at], y),
+                _heading(angle, start, b, fps),
+                _heading(angle, start, a, fps),
+            )
+            for b, a in pairs
+        ]
         rows.append(row)
-        cells = " | ".join(f"{b:.2f} / {a:.2f}" for b, a in row)
+        cells = " | ".join(f"{b:.2f} / {hb:.1f}; {a:.2f} / {ha:.1f}" for b, a, hb, ha in row)
         gains = ", ".join(f"{g:.4f}" for *_, g in got)
         print(f"| {k} | {test} | {cells} | (gains {gains})", flush=True)
     if rows:
         med = [
-            f"{statistics.median(r[i][0] for r in rows):.2f} / "
-            f"{statistics.median(r[i][1] for r in rows):.2f}"
+            "{:.2f} / {:.1f}; {:.2f} / {:.1f}".format(
+                *(statistics.median(r[i][j] for r in rows) for j in (0, 2, 1, 3))
+            )
             for i in range(len(names))
         ]
         print(f"| median | {len(rows)} folds | " + " | ".join(med) + " |")
