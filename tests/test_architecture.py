@@ -19,7 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent / PACKAGE
 # (layer, the modules in it by dotted prefix under the package), in the order of
 # the data flow, lowest first
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("hardware facts", ("errors", "progress", "mlx90640", "lens", "servo_spec", "__init__")),
+    (
+        "hardware facts",
+        ("errors", "progress", "mlx90640", "lens", "servo_spec", "robust", "__init__"),
+    ),
     ("dataset", ("dataset",)),
     ("rig", ("rig",)),
     ("sim", ("sim",)),  # emulates the rig's devices on the rig's own codecs

@@ -580,7 +580,7 @@ def test_refit_gain_sets_the_curve_flat_and_fits_the_labels_gain() -> None:
     labels[1][0] = 0.0  # a window the search failed on
     fit = refit_gain(m, 1.0, zip(xs, labels, strict=True))
     assert fit.gain == pytest.approx(1.07, rel=1e-5) and fit.n_outliers == 1
-    assert not fit.offsets_used and bool((m.gain_curve == 0).all())
+    assert bool((m.gain_curve == 0).all())
     np.testing.assert_allclose(predict(m, 1.0, xs[0]), labels[0], rtol=1e-4, atol=1e-3)
     with torch.no_grad():
         x = torch.from_numpy(xs[1])

@@ -44,6 +44,7 @@ from thermal_odometry_cli.errors import ThermalOdometryError
 from thermal_odometry_cli.evaluation.baseline import _to_speed, consecutive_shifts
 from thermal_odometry_cli.evaluation.remap import DeclaredLens, equal_angle_remap
 from thermal_odometry_cli.lens import Lens
+from thermal_odometry_cli.robust import design, solve
 
 # the offsets are kept when they bring the leave-one-acquisition-out error below this
 # fraction of the gain's alone: two more parameters must earn their place
@@ -94,56 +95,11 @@ class GainFit:
         )
 
 
-BISQUARE_C = 4.685  # Tukey's constant: 95% efficiency on Gaussian residuals
-MAD_TO_SIGMA = 1.4826  # the median absolute deviation of a Gaussian, in sigmas
-
-
-def _design(e: np.ndarray, offsets: bool) -> np.ndarray:
-    if not offsets:
-        return e[:, None]
-    return np.stack([e, (e >= 0).astype(np.float64), (e < 0).astype(np.float64)], axis=1)
-
-
-def _solve(e: np.ndarray, y: np.ndarray, offsets: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Robust least squares ``y ~= g e`` (+ ``b+ [e >= 0] + b- [e < 0]``).
-
-    Iteratively reweighted least squares with Tukey's bisquare weights, from the
-    median of ``y / e`` and a scale fixed by the median absolute residual there:
-    windows where phase correlation failed outright (a featureless wall, a
-    periodic facade) get no weight instead of dragging the gain toward them.
-
-    Returns:
-        ``(params, weights)``: ``[g]`` or ``[g, b+, b-]``, and each window's final weight.
-    """
-    x = _design(e, offsets)
-    moving = np.abs(e) > 0
-    params = np.zeros(x.shape[1])
-    params[0] = float(np.median(y[moving] / e[moving])) if moving.any() else 0.0
-    r = y - x @ params
-    scale = MAD_TO_SIGMA * float(np.median(np.abs(r)))
-    w = np.ones(len(e))
-    if not scale > 0:  # most windows fit exactly: those alone
-        w = (np.abs(r) <= 1e-12 * max(1.0, float(np.abs(y).max()))).astype(np.float64)
-    for _ in range(100):
-        if scale > 0:
-            u = r / (BISQUARE_C * scale)
-            w = np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
-        root = np.sqrt(w)
-        new = np.linalg.lstsq(x * root[:, None], y * root, rcond=None)[0]
-        done = bool(np.max(np.abs(new - params)) <= 1e-12 * max(1.0, float(np.abs(new).max())))
-        params, r = new, y - x @ new
-        if done:
-            break
-    return params, w
-
-
 def _predict(params: np.ndarray, e: np.ndarray) -> np.ndarray:
-    return np.asarray(_design(e, len(params) > 1) @ params)
+    return np.asarray(design(e, len(params) > 1) @ params)
 
 
-def fit_gain(
-    estimate: np.ndarray, label: np.ndarray, group: np.ndarray, *, offsets: bool = True
-) -> GainFit:
+def fit_gain(estimate: np.ndarray, label: np.ndarray, group: np.ndarray) -> GainFit:
     """Fit the gain, and the offsets by sign where they help, by robust least squares.
 
     The offsets are kept when leaving each group (acquisition) out in turn,
@@ -155,7 +111,6 @@ def fit_gain(
         estimate: (N,) raw speed estimates (deg/s).
         label: (N,) the labels (deg/s).
         group: (N,) which acquisition each window belongs to.
-        offsets: False: the gain alone, the offsets not tried.
 
     Raises:
         CalibrationError: no windows, or every estimate is 0 (nothing to scale).
@@ -188,18 +143,18 @@ def fit_gain(
             "the baseline estimated no motion on any training window: there is no gain to fit"
         )
     groups = np.unique(group)
-    if len(groups) < 2 or not offsets:
-        params, w = _solve(e, y, False)
+    if len(groups) < 2:
+        params, w = solve(e, y, False)
         return GainFit(float(params[0]), n_outliers=int((w == 0).sum()))
     errors: dict[bool, list[np.ndarray]] = {False: [], True: []}
     for g in groups:
         out = group == g
         for offsets, got in errors.items():
-            params, _ = _solve(e[~out], y[~out], offsets)
+            params, _ = solve(e[~out], y[~out], offsets)
             got.append(np.abs(_predict(params, e[out]) - y[out]))
     cv_gain, cv_offsets = (float(np.median(np.concatenate(errors[k]))) for k in (False, True))
     use = cv_offsets < OFFSETS_MUST_REACH * cv_gain
-    params, w = _solve(e, y, use)
+    params, w = solve(e, y, use)
     bp, bn = (float(params[1]), float(params[2])) if use else (0.0, 0.0)
     return GainFit(float(params[0]), bp, bn, use, cv_gain, cv_offsets, int((w == 0).sum()))
 

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from thermal_odometry_cli.dataset.windows import Normalisation, downsample
+from thermal_odometry_cli.dataset.windows import downsample
+from thermal_odometry_cli.model.checkpoint import predict
 
 
 @dataclass
@@ -62,21 +63,6 @@ class Estimator:
     def __call__(self, windows: np.ndarray) -> np.ndarray:
         """Speeds (deg/s) of full-resolution windows ``(N, nf, 24, 32)`` (degC)."""
         return self.predict_windows(downsample(np.asarray(windows, np.float32), self.input_nr))
-
-
-def predict(model: Any, scale: float, x: np.ndarray, batch: int = 1024) -> np.ndarray:
-    """Model predictions in deg/s for raw windows ``x`` (N, nf, H, W)."""
-    import torch
-
-    from thermal_odometry_cli.model.cnn import TARGET_SCALE
-
-    norm = Normalisation(scale)
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(x), batch):
-            xb = torch.from_numpy(norm.apply(x[i : i + batch]))
-            out.append(model(xb).numpy() * TARGET_SCALE)
-    return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
 def torch_estimator(checkpoint: Path) -> Estimator:

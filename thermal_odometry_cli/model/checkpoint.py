@@ -16,6 +16,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from thermal_odometry_cli.dataset.files import atomic_write, atomic_write_text
 from thermal_odometry_cli.dataset.schema import Manifest
 from thermal_odometry_cli.errors import ThermalOdometryError
@@ -239,3 +241,19 @@ def load_model(checkpoint: Path) -> tuple[Any, float]:
         ) from None
     model.eval()
     return model, float(scale)
+
+
+def predict(model: Any, scale: float, x: np.ndarray, batch: int = 1024) -> np.ndarray:
+    """Model predictions in deg/s for raw windows ``x`` (N, nf, H, W)."""
+    import torch
+
+    from thermal_odometry_cli.dataset.windows import Normalisation
+    from thermal_odometry_cli.model.cnn import TARGET_SCALE
+
+    norm = Normalisation(scale)
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            xb = torch.from_numpy(norm.apply(x[i : i + batch]))
+            out.append(model(xb).numpy() * TARGET_SCALE)
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
