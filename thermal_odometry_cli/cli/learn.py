@@ -440,17 +440,12 @@ def train(
                     + ", ".join(f"{e} {v[-1]:.2f}" for e, v in r.inner_val_rmse_by_env.items())
                 )
         if r.gain_refit:
+            line = f"  gain refitted: x{r.gain_refit['gain']:.4f}, the gain curve flat"
             after = r.gain_refit.get("inner_val")
-            click.echo(
-                f"  gain refitted: x{r.gain_refit['gain']:.4f}, the gain curve flat"
-                + (
-                    f"; inner validation RMSE after it {after['rmse']:.2f} deg/s ("
-                    + ", ".join(f"{e} {v:.2f}" for e, v in after["rmse_by_environment"].items())
-                    + ")"
-                    if after
-                    else ""
-                )
-            )
+            if after:
+                by_env = ", ".join(f"{e} {v:.2f}" for e, v in after["rmse_by_environment"].items())
+                line += f"; inner validation RMSE after it {after['rmse']:.2f} deg/s ({by_env})"
+            click.echo(line)
     if as_json:
         echo_json({"nf": nf, "nr": nr, "model": model, "data": str(data), "runs": done})
 

@@ -311,11 +311,12 @@ class MotionShiftNet(nn.Module):
         seen = self.seen  # (shifts, W)
         if self.real_arithmetic:  # the squares themselves (ONNX has no real FFT)
             moved = padded[..., self.shift_cols]  # (B, P, S, H, shifts, W): padded[x + k]
-            sq = (earlier[..., None, :] - moved) ** 2 * seen
+            diff = earlier[..., None, :] - moved
+            sq = diff**2 * seen
             per_row = sq @ banded.transpose(-1, -2)  # (B, P, S, H, shifts, J)
             sums = per_row.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
             if self.zero_mean:  # and the differences themselves
-                lin = ((earlier[..., None, :] - moved) * seen) @ banded.transpose(-1, -2)
+                lin = (diff * seen) @ banded.transpose(-1, -2)
                 diffs = lin.reshape(b, p, s, r, hb, k, -1).sum(4).transpose(-1, -2)
         else:
             spec = torch.fft.rfft(padded, n=n)[..., None, :]  # (B, P, S, H, 1, F)
@@ -336,9 +337,10 @@ class MotionShiftNet(nn.Module):
         wsum = banded.reshape(r, hb, -1, w).sum(1)  # (R, J, W)
         count = wsum @ seen.T  # (R, J, shifts)
         full = wsum.sum(-1, keepdim=True)  # (R, J, 1)
-        mean = sums / count.clamp(min=1e-12)
+        safe = count.clamp(min=1e-12)
+        mean = sums / safe
         if self.zero_mean:  # the variance of the difference: its mean's square out
-            mean = (mean - (diffs / count.clamp(min=1e-12)) ** 2).clamp(min=0)
+            mean = (mean - (diffs / safe) ** 2).clamp(min=0)
         # half, less a rounding's worth: the mirror's half must pass as the window's does
         enough = count >= full * (0.5 - 1e-4)
         mean = torch.where(enough, mean, torch.inf)
