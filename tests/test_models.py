@@ -299,7 +299,7 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
     assert info["recipe"]["inner_val"] is True
 
 
-def test_the_inner_validation_split_takes_the_last_of_each_environment(tmp_path: Path) -> None:
+def test_the_inner_validation_split_rotates_with_the_held_out_acquisition(tmp_path: Path) -> None:
     from tests.factories import write_dataset
     from thermal_odometry_cli.dataset.schema import Manifest
     from thermal_odometry_cli.training.fit import TrainingError, inner_validation_split
@@ -309,6 +309,18 @@ def test_the_inner_validation_split_takes_the_last_of_each_environment(tmp_path:
     ids = ["lab-01", "lab-02", "lab-03", "garden-02", "kitchen-01"]
     fit, val = inner_validation_split(m, ids)
     assert (fit, val) == (["lab-01", "lab-02", "garden-02", "kitchen-01"], ["lab-03"])
+    # a fold holding out lab-02 validates on lab-01, the lab acquisition just before it;
+    # one holding out lab-01 on the last (cyclically); other environments keep the last
+    write_dataset(tmp_path / "b", {"lab": [10] * 4, "garden": [10] * 3})
+    m = Manifest.read(tmp_path / "b")
+    every = [a.id for a in m.acquisitions]
+    for held, inner in (("lab-02", "lab-01"), ("lab-01", "lab-04"), ("lab-04", "lab-03")):
+        ids = [i for i in every if i != held]
+        fit, val = inner_validation_split(m, ids, [held])
+        assert val == sorted([inner, "garden-03"])
+        assert sorted(fit + val) == sorted(ids) and held not in fit + val
+    ids = [i for i in every if i != "garden-02"]
+    assert inner_validation_split(m, ids, ["garden-02"])[1] == ["garden-01", "lab-04"]
     with pytest.raises(TrainingError, match="at least 2 training acquisitions"):
         inner_validation_split(m, ["lab-01", "garden-01"])
 

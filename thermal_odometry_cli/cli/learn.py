@@ -295,7 +295,8 @@ def _folds(data: Path, fold: str) -> list[int]:
 @click.option(
     "--inner-val",
     is_flag=True,
-    help="Hold out the last training acquisition of every environment, train on the rest "
+    help="Hold out a training acquisition of every environment (in the fold's own, the one "
+    "just before its test acquisition; elsewhere the last), train on the rest "
     "and report the RMSE on them after every epoch: how to choose hyperparameters without "
     "the fold's test data (train into another --runs).",
 )

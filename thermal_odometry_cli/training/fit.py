@@ -11,7 +11,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -77,8 +77,10 @@ class TrainConfig:
         model_options: The model's architecture settings other than its defaults
             (:data:`~thermal_odometry_cli.model.names.MODEL_OPTIONS`, e.g.
             ``{"max_shift": 24}``; part of the recipe, recorded in the checkpoint).
-        inner_val: Hold out, from the fold's training acquisitions, the last one of
-            every environment that has several (:func:`inner_validation_split`), train
+        inner_val: Hold out, from the fold's training acquisitions, one of every
+            environment that has several (the one just before the fold's held-out
+            acquisition in its environment, the last elsewhere:
+            :func:`inner_validation_split`), train
             on the others, and record the RMSE on the held-out ones after every epoch:
             the number to choose hyperparameters by, which never sees the fold's
             test acquisitions (part of the recipe).
@@ -253,11 +255,18 @@ def denormals_flushed() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
-def inner_validation_split(manifest: Manifest, train_ids: list[str]) -> tuple[list[str], list[str]]:
+def inner_validation_split(
+    manifest: Manifest, train_ids: list[str], held_out: Sequence[str] = ()
+) -> tuple[list[str], list[str]]:
     """``(fit, validation)``: the training acquisitions split by acquisition for choosing
-    hyperparameters; validation is the last acquisition (by index) of every environment
-    with at least two among ``train_ids``, fit is the rest. Both come from ``train_ids``
-    alone, so nothing the fold holds out can reach them.
+    hyperparameters. In every environment with at least two among ``train_ids``, one is
+    held out for validation: in the environment of the fold's own held-out acquisition
+    (``held_out``), the training one just before it by index, counted cyclically (the
+    last when the fold holds out the first); elsewhere the last. The folds of one
+    environment thus validate on different acquisitions, and a selection made over
+    several folds sees several. Fit is the rest. Both come from ``train_ids`` alone
+    (``held_out`` gives only environments and indices, no frames), so nothing the fold
+    holds out can reach them.
 
     Raises:
         TrainingError: no environment has two training acquisitions (nothing to hold out).
@@ -266,7 +275,13 @@ def inner_validation_split(manifest: Manifest, train_ids: list[str]) -> tuple[li
     for a in manifest.acquisitions:
         if a.id in train_ids:
             by_env.setdefault(a.environment, []).append(a)
-    val = sorted(max(accs, key=lambda a: a.index).id for accs in by_env.values() if len(accs) > 1)
+    held = {a.environment: a.index for a in manifest.acquisitions if a.id in held_out}
+
+    def pick(env: str, accs: list[Any]) -> str:
+        before = [a for a in accs if env in held and a.index < held[env]]
+        return str(max(before or accs, key=lambda a: a.index).id)
+
+    val = sorted(pick(env, accs) for env, accs in by_env.items() if len(accs) > 1)
     if not val:
         raise TrainingError(
             "--inner-val needs an environment with at least 2 training acquisitions "
@@ -367,7 +382,9 @@ def train(
         epoch_seconds = list(info.get("epoch_seconds", []))
 
     fit_ids, val_ids = (
-        inner_validation_split(manifest, train_ids) if config.inner_val else (train_ids, [])
+        inner_validation_split(manifest, train_ids, test_ids)
+        if config.inner_val
+        else (train_ids, [])
     )
     x_np, y_np, norm = prepare(config, fit_ids)
     val = _validation_windows(config, val_ids, norm) if val_ids else None
