@@ -98,3 +98,32 @@ def test_the_folds_of_two_runs_directories_are_each_folds_ensemble(
     assert format_summary(summary).startswith("1 folds, cnn (ensemble of paper+paper) Nf=3")
     with pytest.raises(TrainingError, match="no run for fold"):
         evaluate_folds(tiny_with_folds, [runs, other_seed], 3, 1, [1, 2], tmp_path)
+
+
+def test_the_nested_choice_scores_every_subset_and_keeps_the_fewest_macs_within_1_percent() -> None:
+    import math
+
+    from tests.benchmarks.nested_choice import Candidate, candidates, choose
+
+    y = {"garden-02": np.array([10.0, -10.0, 20.0, -20.0])}
+    preds = {  # constant errors: a +1 (refitted +2), b -0.995 (refitted -1.5) deg/s
+        ("a", False): {"garden-02": y["garden-02"] + 1.0},
+        ("a", True): {"garden-02": y["garden-02"] + 2.0},
+        ("b", False): {"garden-02": y["garden-02"] - 0.995},
+        ("b", True): {"garden-02": y["garden-02"] - 1.5},
+    }
+    macs = {"a": 100, "b": 200}
+    got = {c.name: c for c in candidates(preds, y, macs, max_macs=1000)}
+    assert len(got) == 8  # a, b, each as trained or refitted, and the 4 pairs of them
+    assert math.isclose(got["a refitted"].score, 2.0)
+    assert math.isclose(got["mean of a refitted + b refitted"].score, 0.25)
+    assert math.isclose(got["mean of a + b"].score, 0.0025) and got["mean of a + b"].macs == 300
+    assert choose(list(got.values())).name == "mean of a + b"
+    # over the limit the pairs are no candidates; a (1.0) is within 1% of b's 0.995,
+    # and costs fewer MACs
+    alone = candidates(preds, y, macs, max_macs=250)
+    assert sorted(c.name for c in alone) == ["a", "a refitted", "b", "b refitted"]
+    assert choose(alone).name == "a"
+    # beyond the tolerance, the lower score wins whatever it costs
+    far = [Candidate((("a", False),), 1.02, 100), Candidate((("b", False),), 1.0, 200)]
+    assert choose(far).name == "b" and choose(far, tolerance=0.05).name == "a"

@@ -1,0 +1,178 @@
+"""Nested model selection: for each held-out fold, the candidate its own ``--inner-val``
+runs choose, and what that choice reads on the fold's held-out acquisition.
+
+Run on demand (not part of the test suite):
+
+    python -m tests.benchmarks.nested_choice --data paper-real --folds 13-18 \\
+        --recipe sp 'runs-iv{fold}-sp' runs-sp --recipe spz 'runs-iv{fold}-spz' runs-spz
+
+Each ``--recipe NAME INNER HELD_OUT`` names a recipe, the ``--runs`` of its ``--inner-val``
+training for each fold (``{fold}`` is replaced by the fold's number) and the ``--runs`` of
+its held-out training (every training acquisition). The candidates of a fold are every
+recipe alone and the mean of every subset of them (``todo eval``'s ensemble), each member
+as trained or with its gain refitted on its own training acquisitions
+(:func:`~thermal_odometry_cli.training.gain.refit_gain`, as ``todo train --refit-gain``
+does), with at most ``--max-macs`` multiply-accumulates in all (default: the paper CNN's
+at Nf=3, Nr=1). A fold's score of a candidate is the geometric mean of its RMSE (deg/s)
+on the fold's inner acquisitions of the held-out acquisition's environment (one garden
+acquisition for a garden fold: the one just before it, :func:`inner_validation_split`;
+with ``--score-on all``, on all of them).
+The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. Only then
+is the held-out acquisition read: the same candidate, from the held-out runs, gives its
+RMSE on the segment windows and its heading error after 60 s over every frame. No
+held-out window reaches the choice: each fold's choice rests on runs that never read its
+held-out acquisition. The numbers are simulated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tests.benchmarks.flat_gain import _both, _heading, _rmse, _Windows
+from tests.benchmarks.physics_results import _folds
+from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.split import fold as get_fold
+from thermal_odometry_cli.model.checkpoint import load_model, read_run_info, run_dir
+from thermal_odometry_cli.model.zoo import build_model, count_macs
+from thermal_odometry_cli.training.fit import inner_validation_split
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """Members as ``(recipe, refitted)``; its score and multiply-accumulates."""
+
+    members: tuple[tuple[str, bool], ...]
+    score: float
+    macs: int
+
+    @property
+    def name(self) -> str:
+        parts = [f"{r}{' refitted' if f else ''}" for r, f in self.members]
+        return parts[0] if len(parts) == 1 else "mean of " + " + ".join(parts)
+
+
+def choose(candidates: list[Candidate], tolerance: float = 0.01) -> Candidate:
+    """The lowest score; among those within ``tolerance`` of it, the fewest MACs (then
+    the lower score)."""
+    best = min(c.score for c in candidates)
+    near = [c for c in candidates if c.score <= best * (1 + tolerance)]
+    return min(near, key=lambda c: (c.macs, c.score))
+
+
+def candidates(
+    preds: dict[tuple[str, bool], dict[str, np.ndarray]],
+    ys: dict[str, np.ndarray],
+    macs: dict[str, int],
+    max_macs: int,
+) -> list[Candidate]:
+    """Every subset of the recipes, each member as trained or refitted, within
+    ``max_macs``, scored by the geometric mean over ``ys``'s acquisitions of the RMSE of
+    the members' mean speed."""
+    recipes = sorted({r for r, _ in preds}, key=list(macs).index)
+    out = []
+    for n in range(1, len(recipes) + 1):
+        for sub in itertools.combinations(recipes, n):
+            if sum(macs[r] for r in sub) > max_macs:
+                continue
+            for flags in itertools.product((False, True), repeat=n):
+                members = tuple(zip(sub, flags, strict=True))
+                logs = [
+                    math.log(_rmse(np.mean([preds[m][a] for m in members], axis=0), y))
+                    for a, y in ys.items()
+                ]
+                score = math.exp(sum(logs) / len(logs))
+                out.append(Candidate(members, score, sum(macs[r] for r in sub)))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True)
+    ap.add_argument("--folds", default=None, help="e.g. 13-18")
+    ap.add_argument(
+        "--recipe",
+        nargs=3,
+        action="append",
+        required=True,
+        metavar=("NAME", "INNER", "HELD_OUT"),
+        help="a recipe, its --inner-val --runs ({fold} for the fold) and held-out --runs",
+    )
+    ap.add_argument("--max-macs", type=int, default=None)
+    ap.add_argument("--tolerance", type=float, default=0.01)
+    ap.add_argument(
+        "--score-on",
+        choices=("environment", "all"),
+        default="environment",
+        help="the inner acquisitions of the held-out one's environment (default), or all",
+    )
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    max_macs = args.max_macs or count_macs(build_model("paper", nf=3, nr=1))
+    m = Manifest.read(args.data)
+    env = {a.id: a.environment for a in m.acquisitions}
+    listed = [int(f["fold"]) for f in (m.folds or {}).get("folds", [])]
+    windows = _Windows(args.data)
+    macs: dict[str, int] = {}
+    rows = []
+    print(f"max MACs {max_macs:,}; within {args.tolerance:.0%} of the lowest, the fewest MACs")
+    for k in _folds(args.folds, listed):
+        f = get_fold(m, k, args.data)
+        test = f.test[0]
+        inner_dirs = {
+            n: run_dir(Path(i.replace("{fold}", str(k))), 3, 1, k, "shift")
+            for n, i, _ in args.recipe
+        }
+        infos = {n: read_run_info(d) or {} for n, d in inner_dirs.items()}
+        expect = inner_validation_split(m, list(f.train), [test])
+        for n, info in infos.items():
+            if info.get("epochs_done") != info.get("recipe", {}).get("epochs"):
+                raise SystemExit(f"{inner_dirs[n]} is not a finished run")
+            held = info.get("inner_validation", {}).get("acquisitions")
+            if (held, info.get("test_acquisitions")) != (expect[1], [test]):
+                raise SystemExit(f"{inner_dirs[n]} is not fold {k}'s --inner-val run")
+        group = [a for a in expect[1] if args.score_on == "all" or env[a] == env[test]]
+        preds: dict[tuple[str, bool], dict[str, np.ndarray]] = {}
+        for n, d in inner_dirs.items():
+            if n not in macs:
+                macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
+            before, after, _ = _both(d, expect[0], {a: windows(a).x for a in group}, windows)
+            preds[(n, False)], preds[(n, True)] = before, after
+        cands = candidates(preds, {a: windows(a).y for a in group}, macs, max_macs)
+        pick = choose(cands, args.tolerance)
+        print(f"\nfold {k} (held out {test}; scored on {', '.join(group)}):")
+        for c in sorted(cands, key=lambda c: c.score):
+            mark = " <- chosen" if c == pick else ""
+            print(f"  {c.name:60s} {c.score:.3f}  {c.macs:,} MACs{mark}")
+        # only now the held-out acquisition: the chosen candidate from the held-out runs
+        every, at, angle = windows.every(test)
+        got = {}
+        for n, _, held in args.recipe:
+            if any(r == n for r, _ in pick.members):
+                d = run_dir(Path(held), 3, 1, k, "shift")
+                before, after, _ = _both(d, list(f.train), {test: every.x}, windows)
+                got[(n, False)], got[(n, True)] = before[test], after[test]
+        p = np.mean([got[mb] for mb in pick.members], axis=0)
+        r, h = _rmse(p[at], windows(test).y), _heading(angle, every.start, p, m.sensor.fps)
+        rows.append((k, test, pick, r, h))
+        print(f"  held out {test}: RMSE {r:.2f} deg/s, heading error after 60 s {h:.1f} deg")
+    print("\n| fold | held out | chosen | MACs | inner score | held-out RMSE / heading 60 s |")
+    print("|---|---|---|---|---|---|")
+    for k, test, pick, r, h in rows:
+        cells = f"{pick.name} | {pick.macs:,} | {pick.score:.2f} | {r:.2f} / {h:.1f}"
+        print(f"| {k} | {test} | {cells} |")
+    if rows:
+        med_r = statistics.median(r for *_, r, _ in rows)
+        med_h = statistics.median(h for *_, h in rows)
+        print(f"| median | {len(rows)} folds | | | | {med_r:.2f} / {med_h:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
