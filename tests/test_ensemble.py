@@ -127,3 +127,26 @@ def test_the_nested_choice_scores_every_subset_and_keeps_the_fewest_macs_within_
     # beyond the tolerance, the lower score wins whatever it costs
     far = [Candidate((("a", False),), 1.02, 100), Candidate((("b", False),), 1.0, 200)]
     assert choose(far).name == "b" and choose(far, tolerance=0.05).name == "a"
+
+
+def test_the_nested_choice_refuses_an_unfinished_run_or_another_folds(tmp_path: Path) -> None:
+    from tests.benchmarks.nested_choice import _check
+
+    inner = ["garden-04", "lab-04"]
+    done = {
+        "epochs_done": 40,
+        "recipe": {"epochs": 40},
+        "inner_validation": {"acquisitions": inner},
+        "test_acquisitions": ["garden-05"],
+    }
+    _check(tmp_path, done, inner, "garden-05", "fold 17's --inner-val run")
+    with pytest.raises(SystemExit, match="not a finished run"):  # still training
+        _check(tmp_path, {**done, "epochs_done": 12}, inner, "garden-05", "x")
+    with pytest.raises(SystemExit, match="not a finished run"):  # no run.json at all
+        _check(tmp_path, {}, inner, "garden-05", "x")
+    with pytest.raises(SystemExit, match="not fold 17's held-out run"):  # an inner-val run
+        _check(tmp_path, done, None, "garden-05", "fold 17's held-out run")
+    held_out = {k: v for k, v in done.items() if k != "inner_validation"}
+    _check(tmp_path, held_out, None, "garden-05", "fold 17's held-out run")
+    with pytest.raises(SystemExit, match="not fold 16's held-out run"):  # another fold's
+        _check(tmp_path, held_out, None, "garden-04", "fold 16's held-out run")

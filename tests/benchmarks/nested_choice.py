@@ -21,7 +21,9 @@ The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. O
 is the held-out acquisition read: the same candidate, from the held-out runs, gives its
 RMSE on the segment windows and its heading error after 60 s over every frame. No
 held-out window reaches the choice: each fold's choice rests on runs that never read its
-held-out acquisition. The numbers are simulated.
+held-out acquisition. A run that is unfinished (fewer epochs done than its recipe's) or
+not the fold's own (its held-out and inner acquisitions) is refused, the held-out runs as
+well as the inner ones. The numbers are simulated.
 """
 
 from __future__ import annotations
@@ -93,6 +95,15 @@ def candidates(
     return out
 
 
+def _check(d: Path, info: dict, inner: list[str] | None, test: str, what: str) -> None:
+    """Refuse a run that is unfinished, or not ``what`` (its inner acquisitions, held out)."""
+    if not info or info.get("epochs_done") != info.get("recipe", {}).get("epochs"):
+        raise SystemExit(f"{d} is not a finished run")
+    held = info.get("inner_validation", {}).get("acquisitions")
+    if (held, info.get("test_acquisitions")) != (inner, [test]):
+        raise SystemExit(f"{d} is not {what}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True)
@@ -132,12 +143,8 @@ def main() -> None:
         }
         infos = {n: read_run_info(d) or {} for n, d in inner_dirs.items()}
         expect = inner_validation_split(m, list(f.train), [test])
-        for n, info in infos.items():
-            if info.get("epochs_done") != info.get("recipe", {}).get("epochs"):
-                raise SystemExit(f"{inner_dirs[n]} is not a finished run")
-            held = info.get("inner_validation", {}).get("acquisitions")
-            if (held, info.get("test_acquisitions")) != (expect[1], [test]):
-                raise SystemExit(f"{inner_dirs[n]} is not fold {k}'s --inner-val run")
+        for n, d in inner_dirs.items():
+            _check(d, infos[n], expect[1], test, f"fold {k}'s --inner-val run")
         group = [a for a in expect[1] if args.score_on == "all" or env[a] == env[test]]
         preds: dict[tuple[str, bool], dict[str, np.ndarray]] = {}
         for n, d in inner_dirs.items():
@@ -157,6 +164,7 @@ def main() -> None:
         for n, _, held in args.recipe:
             if any(r == n for r, _ in pick.members):
                 d = run_dir(Path(held), 3, 1, k, "shift")
+                _check(d, read_run_info(d) or {}, None, test, f"fold {k}'s held-out run")
                 before, after, _ = _both(d, list(f.train), {test: every.x}, windows)
                 got[(n, False)], got[(n, True)] = before[test], after[test]
         p = np.mean([got[mb] for mb in pick.members], axis=0)
