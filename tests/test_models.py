@@ -297,6 +297,18 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
     assert r.inner_val_rmse_by_env == {"garden": r.inner_val_rmse}
     assert info["inner_validation"]["rmse_by_environment"] == {"garden": r.inner_val_rmse}
     assert info["recipe"]["inner_val"] is True
+    # a run that validated on another acquisition (before the split rotated) is neither
+    # skipped as done nor resumed: its numbers answer another question
+    from thermal_odometry_cli.training.fit import TrainingError
+
+    info["inner_validation"]["acquisitions"] = ["garden-02"]
+    (r.run_dir / "run.json").write_text(json.dumps(info))
+    for resume in (False, True):
+        cfg = TrainConfig(
+            data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, inner_val=True, resume=resume
+        )
+        with pytest.raises(TrainingError, match="validated on garden-02, where --inner-val now"):
+            train(cfg)
 
 
 def test_the_inner_validation_split_rotates_with_the_held_out_acquisition(tmp_path: Path) -> None:

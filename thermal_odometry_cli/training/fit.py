@@ -333,6 +333,11 @@ def train(
     # the fingerprint needs only the manifest: a finished run is skipped without
     # loading a frame
     fp = fingerprint(manifest, train_ids)
+    fit_ids, val_ids = (
+        inner_validation_split(manifest, train_ids, test_ids)
+        if config.inner_val
+        else (train_ids, [])
+    )
     state: dict[str, Any] | None = None
     losses: list[float] = []
     epoch_seconds: list[float] = []  # wall time of each epoch (timing, not part of the run)
@@ -349,6 +354,12 @@ def train(
             f"used or resumed; remove {out} to train it again"
         )
     if info is not None:
+        held = info.get("inner_validation", {}).get("acquisitions", val_ids)
+        if config.inner_val and held != val_ids:  # from before the split rotated
+            raise TrainingError(
+                f"{out} validated on {', '.join(held)}, where --inner-val now holds out "
+                f"{', '.join(val_ids)}; cannot skip or resume it: train into another --runs"
+            )
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
         refitted = not config.refit_gain or "gain_refit" in info  # the last step done
         if info.get("epochs_done") == config.epochs and same and refitted:
@@ -381,11 +392,6 @@ def train(
         losses = list(info["losses"])
         epoch_seconds = list(info.get("epoch_seconds", []))
 
-    fit_ids, val_ids = (
-        inner_validation_split(manifest, train_ids, test_ids)
-        if config.inner_val
-        else (train_ids, [])
-    )
     x_np, y_np, norm = prepare(config, fit_ids)
     val = _validation_windows(config, val_ids, norm) if val_ids else None
     val_rmse: list[float] = list((info or {}).get("inner_validation", {}).get("rmse", []))
