@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from thermal_odometry_cli import __version__
-from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.schema import AcquisitionRecord, Manifest
 from thermal_odometry_cli.model.checkpoint import (
     CHECKPOINT_FILE,
     RUN_FILE,
@@ -271,15 +271,15 @@ def inner_validation_split(
     Raises:
         TrainingError: no environment has two training acquisitions (nothing to hold out).
     """
-    by_env: dict[str, list[Any]] = {}
+    by_env: dict[str, list[AcquisitionRecord]] = {}
     for a in manifest.acquisitions:
         if a.id in train_ids:
             by_env.setdefault(a.environment, []).append(a)
     held = {a.environment: a.index for a in manifest.acquisitions if a.id in held_out}
 
-    def pick(env: str, accs: list[Any]) -> str:
+    def pick(env: str, accs: list[AcquisitionRecord]) -> str:
         before = [a for a in accs if env in held and a.index < held[env]]
-        return str(max(before or accs, key=lambda a: a.index).id)
+        return max(before or accs, key=lambda a: a.index).id
 
     val = sorted(pick(env, accs) for env, accs in by_env.items() if len(accs) > 1)
     if not val:
