@@ -333,6 +333,19 @@ def test_the_inner_validation_split_rotates_with_the_held_out_acquisition(tmp_pa
         assert sorted(fit + val) == sorted(ids) and held not in fit + val
     ids = [i for i in every if i != "garden-02"]
     assert inner_validation_split(m, ids, ["garden-02"])[1] == ["garden-01", "lab-04"]
+    # an offset steps further back, cyclically, in the held-out one's environment only
+    ids = [i for i in every if i != "lab-02"]
+    for offset, inner in ((1, "lab-01"), (2, "lab-04"), (3, "lab-03")):
+        fit, val = inner_validation_split(m, ids, ["lab-02"], offset)
+        assert val == sorted([inner, "garden-03"]) and "lab-02" not in fit + val
+    with pytest.raises(TrainingError, match="only 3 training acquisitions of lab"):
+        inner_validation_split(m, ids, ["lab-02"], 4)
+    from thermal_odometry_cli.training.fit import TrainConfig
+
+    with pytest.raises(TrainingError, match="needs --inner-val"):
+        TrainConfig(inner_val_offset=2)
+    assert "inner_val_offset" not in TrainConfig(inner_val=True).recipe()
+    assert TrainConfig(inner_val=True, inner_val_offset=2).recipe()["inner_val_offset"] == 2
     with pytest.raises(TrainingError, match="at least 2 training acquisitions"):
         inner_validation_split(m, ["lab-01", "garden-01"])
 

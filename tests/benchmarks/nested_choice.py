@@ -7,8 +7,9 @@ Run on demand (not part of the test suite):
         --recipe sp 'runs-iv{fold}-sp' runs-sp --recipe spz 'runs-iv{fold}-spz' runs-spz
 
 Each ``--recipe NAME INNER HELD_OUT`` names a recipe, the ``--runs`` of its ``--inner-val``
-training for each fold (``{fold}`` is replaced by the fold's number) and the ``--runs`` of
-its held-out training (every training acquisition). The candidates of a fold are every
+training for each fold (``{fold}`` is replaced by the fold's number; several, joined by
+commas, for inner runs of several ``--inner-val-offset``) and the ``--runs`` of its
+held-out training (every training acquisition). The candidates of a fold are every
 recipe alone and the mean of every subset of them (``todo eval``'s ensemble), each member
 as trained or with its gain refitted on its own training acquisitions
 (:func:`~thermal_odometry_cli.training.gain.refit_gain`, as ``todo train --refit-gain``
@@ -16,14 +17,17 @@ does), with at most ``--max-macs`` multiply-accumulates in all (default: the pap
 at Nf=3, Nr=1). A fold's score of a candidate is the geometric mean of its RMSE (deg/s)
 on the fold's inner acquisitions of the held-out acquisition's environment (one garden
 acquisition for a garden fold: the one just before it, :func:`inner_validation_split`;
-with ``--score-on all``, on all of them).
+with ``--score-on all``, on all of them; with inner runs of offsets 1 and 2, on the
+acquisitions of both).
 The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. Only then
 is the held-out acquisition read: the same candidate, from the held-out runs, gives its
 RMSE on the segment windows and its heading error after 60 s over every frame. No
 held-out window reaches the choice: each fold's choice rests on runs that never read its
 held-out acquisition. A run that is unfinished (fewer epochs done than its recipe's) or
 not the fold's own (its held-out and inner acquisitions) is refused, the held-out runs as
-well as the inner ones. The numbers are simulated.
+well as the inner ones. With ``--choose-only`` it stops before the held-out acquisition:
+each fold's choice and the held-out runs it needs, so that only those need training. The
+numbers are simulated.
 """
 
 from __future__ import annotations
@@ -124,6 +128,11 @@ def main() -> None:
         default="environment",
         help="the inner acquisitions of the held-out one's environment (default), or all",
     )
+    ap.add_argument(
+        "--choose-only",
+        action="store_true",
+        help="print each fold's choice and the held-out runs it needs; read no held-out data",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     max_macs = args.max_macs or count_macs(build_model("paper", nf=3, nr=1))
@@ -137,27 +146,38 @@ def main() -> None:
     for k in _folds(args.folds, listed):
         f = get_fold(m, k, args.data)
         test = f.test[0]
-        inner_dirs = {
-            n: run_dir(Path(i.replace("{fold}", str(k))), 3, 1, k, "shift")
-            for n, i, _ in args.recipe
-        }
-        infos = {n: read_run_info(d) or {} for n, d in inner_dirs.items()}
-        expect = inner_validation_split(m, list(f.train), [test])
-        for n, d in inner_dirs.items():
-            _check(d, infos[n], expect[1], test, f"fold {k}'s --inner-val run")
-        group = [a for a in expect[1] if args.score_on == "all" or env[a] == env[test]]
         preds: dict[tuple[str, bool], dict[str, np.ndarray]] = {}
-        for n, d in inner_dirs.items():
-            if n not in macs:
-                macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
-            before, after, _ = _both(d, expect[0], {a: windows(a).x for a in group}, windows)
-            preds[(n, False)], preds[(n, True)] = before, after
-        cands = candidates(preds, {a: windows(a).y for a in group}, macs, max_macs)
+        ys: dict[str, np.ndarray] = {}
+        for n, inner, _ in args.recipe:
+            preds[(n, False)], preds[(n, True)] = {}, {}
+            for i in inner.replace("{fold}", str(k)).split(","):
+                d = run_dir(Path(i), 3, 1, k, "shift")
+                info = read_run_info(d) or {}
+                offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
+                fit, val = inner_validation_split(m, list(f.train), [test], offset)
+                _check(d, info, val, test, f"fold {k}'s --inner-val run")
+                if n not in macs:
+                    macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
+                group = [a for a in val if args.score_on == "all" or env[a] == env[test]]
+                keys = {a: a if offset == 1 else f"{a} (offset {offset})" for a in group}
+                before, after, _ = _both(d, fit, {a: windows(a).x for a in group}, windows)
+                for a, key in keys.items():
+                    preds[(n, False)][key], preds[(n, True)][key] = before[a], after[a]
+                    ys[key] = windows(a).y
+        if len({frozenset(p) for p in preds.values()}) != 1:
+            raise SystemExit(
+                f"fold {k}: the recipes' inner runs validate on different acquisitions"
+            )
+        cands = candidates(preds, ys, macs, max_macs)
         pick = choose(cands, args.tolerance)
-        print(f"\nfold {k} (held out {test}; scored on {', '.join(group)}):")
+        print(f"\nfold {k} (held out {test}; scored on {', '.join(ys)}):")
         for c in sorted(cands, key=lambda c: c.score):
             mark = " <- chosen" if c == pick else ""
             print(f"  {c.name:60s} {c.score:.3f}  {c.macs:,} MACs{mark}")
+        if args.choose_only:
+            needs = sorted({r for r, _ in pick.members})
+            print(f"  needs the held-out runs of: {', '.join(needs)}")
+            continue
         # only now the held-out acquisition: the chosen candidate from the held-out runs
         every, at, angle = windows.every(test)
         got = {}
@@ -171,15 +191,16 @@ def main() -> None:
         r, h = _rmse(p[at], windows(test).y), _heading(angle, every.start, p, m.sensor.fps)
         rows.append((k, test, pick, r, h))
         print(f"  held out {test}: RMSE {r:.2f} deg/s, heading error after 60 s {h:.1f} deg")
+    if not rows:
+        return
     print("\n| fold | held out | chosen | MACs | inner score | held-out RMSE / heading 60 s |")
     print("|---|---|---|---|---|---|")
     for k, test, pick, r, h in rows:
         cells = f"{pick.name} | {pick.macs:,} | {pick.score:.2f} | {r:.2f} / {h:.1f}"
         print(f"| {k} | {test} | {cells} |")
-    if rows:
-        med_r = statistics.median(r for *_, r, _ in rows)
-        med_h = statistics.median(h for *_, h in rows)
-        print(f"| median | {len(rows)} folds | | | | {med_r:.2f} / {med_h:.1f} |")
+    med_r = statistics.median(r for *_, r, _ in rows)
+    med_h = statistics.median(h for *_, h in rows)
+    print(f"| median | {len(rows)} folds | | | | {med_r:.2f} / {med_h:.1f} |")
 
 
 if __name__ == "__main__":

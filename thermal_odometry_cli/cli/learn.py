@@ -301,6 +301,14 @@ def _folds(data: Path, fold: str) -> list[int]:
     "the fold's test data (train into another --runs).",
 )
 @click.option(
+    "--inner-val-offset",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="With --inner-val, hold out the N-th training acquisition before the test one in "
+    "its environment (cyclically): runs with 1 and 2 validate on two of them.",
+)
+@click.option(
     "--every-frame",
     is_flag=True,
     help="Train on a window at every frame, accelerations and reversals included, "
@@ -334,6 +342,7 @@ def train(
     model_options: tuple[str, ...],
     augment: bool,
     inner_val: bool,
+    inner_val_offset: int,
     every_frame: bool,
     refit_gain: bool,
     device: str,
@@ -415,6 +424,7 @@ def train(
             model=model,
             model_options=options,
             inner_val=inner_val,
+            inner_val_offset=inner_val_offset,
             every_frame=every_frame,
             refit_gain=refit_gain,
         )

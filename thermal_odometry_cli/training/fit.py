@@ -48,6 +48,7 @@ _LATER_KEYS: dict[str, Any] = {
     "augment": False,
     "model": "paper",
     "inner_val": False,
+    "inner_val_offset": 1,
     "every_frame": False,
     "model_options": {},
     "refit_gain": False,
@@ -84,6 +85,11 @@ class TrainConfig:
             on the others, and record the RMSE on the held-out ones after every epoch:
             the number to choose hyperparameters by, which never sees the fold's
             test acquisitions (part of the recipe).
+        inner_val_offset: With ``inner_val``, which training acquisition of the fold's
+            own environment is held out: the ``n``-th before its held-out one, counted
+            cyclically (1, the default: the one just before). Inner runs with offsets 1
+            and 2 validate on two different acquisitions of that environment, so a
+            choice can be scored on both (part of the recipe).
         every_frame: Train on a window at every frame, accelerations and reversals
             included, labelled from the servo's angle track
             (:func:`~thermal_odometry_cli.dataset.windows.every_frame_windows`)
@@ -111,6 +117,7 @@ class TrainConfig:
     resume: bool = False
     model: str = "paper"
     inner_val: bool = False
+    inner_val_offset: int = 1
     every_frame: bool = False
     model_options: dict[str, int] = field(default_factory=dict)
     refit_gain: bool = False
@@ -128,6 +135,8 @@ class TrainConfig:
                 f"--refit-gain refits the gain curve of --model shift; --model {self.model} "
                 "has none"
             )
+        if self.inner_val_offset < 1 or (self.inner_val_offset > 1 and not self.inner_val):
+            raise TrainingError("--inner-val-offset must be >= 1 and needs --inner-val")
         check_nf_nr(self.nf, self.nr)
         if self.nf < 2:
             raise TrainingError(NF_MIN_REASON)
@@ -256,20 +265,22 @@ def denormals_flushed() -> Iterator[None]:
 
 
 def inner_validation_split(
-    manifest: Manifest, train_ids: list[str], held_out: Sequence[str] = ()
+    manifest: Manifest, train_ids: list[str], held_out: Sequence[str] = (), offset: int = 1
 ) -> tuple[list[str], list[str]]:
     """``(fit, validation)``: the training acquisitions split by acquisition for choosing
     hyperparameters. In every environment with at least two among ``train_ids``, one is
     held out for validation: in the environment of the fold's own held-out acquisition
     (``held_out``), the training one just before it by index, counted cyclically (the
-    last when the fold holds out the first); elsewhere the last. The folds of one
-    environment thus validate on different acquisitions, and a selection made over
-    several folds sees several. Fit is the rest. Both come from ``train_ids`` alone
+    last when the fold holds out the first), or with ``offset`` n the n-th before it;
+    elsewhere the last. The folds of one environment thus validate on different
+    acquisitions, and a selection made over several folds, or over several offsets of
+    one fold, sees several. Fit is the rest. Both come from ``train_ids`` alone
     (``held_out`` gives only environments and indices, no frames), so nothing the fold
     holds out can reach them.
 
     Raises:
-        TrainingError: no environment has two training acquisitions (nothing to hold out).
+        TrainingError: no environment has two training acquisitions (nothing to hold
+            out), or ``offset`` exceeds the training acquisitions of the fold's own.
     """
     by_env: dict[str, list[AcquisitionRecord]] = {}
     for a in manifest.acquisitions:
@@ -278,8 +289,16 @@ def inner_validation_split(
     held = {a.environment: a.index for a in manifest.acquisitions if a.id in held_out}
 
     def pick(env: str, accs: list[AcquisitionRecord]) -> str:
-        before = [a for a in accs if env in held and a.index < held[env]]
-        return max(before or accs, key=lambda a: a.index).id
+        if env not in held:
+            return max(accs, key=lambda a: a.index).id
+        # newest first, those before the held-out one, then (cyclically) those after it
+        order = sorted(accs, key=lambda a: (a.index > held[env], -a.index))
+        if offset > len(order):
+            raise TrainingError(
+                f"--inner-val-offset {offset}: the fold has only {len(order)} training "
+                f"acquisitions of {env}"
+            )
+        return order[offset - 1].id
 
     val = sorted(pick(env, accs) for env, accs in by_env.items() if len(accs) > 1)
     if not val:
@@ -334,7 +353,7 @@ def train(
     # loading a frame
     fp = fingerprint(manifest, train_ids)
     fit_ids, val_ids = (
-        inner_validation_split(manifest, train_ids, test_ids)
+        inner_validation_split(manifest, train_ids, test_ids, config.inner_val_offset)
         if config.inner_val
         else (train_ids, [])
     )
