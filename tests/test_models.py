@@ -307,7 +307,7 @@ def test_inner_validation_never_reads_a_frame_the_fold_holds_out(
         cfg = TrainConfig(
             data=tiny_with_folds, runs=tmp_path, fold=1, epochs=1, inner_val=True, resume=resume
         )
-        with pytest.raises(TrainingError, match="validated on garden-02, where --inner-val now"):
+        with pytest.raises(TrainingError, match="validated on garden-02, where --inner-val holds"):
             train(cfg)
 
 

@@ -76,8 +76,10 @@ def _both(
 
 
 def _heading(angle: np.ndarray, starts: np.ndarray, speeds: np.ndarray, fps: float) -> float:
-    """The heading error (deg) after 60 s of the speeds of the windows at ``starts``."""
-    return window_heading_errors(angle, 3, starts, speeds.astype(np.float64), fps, (60.0,))["60s"]
+    """The heading error (deg) after 60 s of the speeds of the windows at ``starts``; NaN
+    for an acquisition shorter than 60 s."""
+    errors = window_heading_errors(angle, 3, starts, speeds.astype(np.float64), fps, (60.0,))
+    return errors.get("60s", float("nan"))
 
 
 def _rmse(p: np.ndarray, y: np.ndarray) -> float:

@@ -375,9 +375,15 @@ def train(
     if info is not None:
         held = info.get("inner_validation", {}).get("acquisitions", val_ids)
         if config.inner_val and held != val_ids:  # from before the split rotated
+            asked = "--inner-val" + (
+                f" --inner-val-offset {config.inner_val_offset}"
+                if config.inner_val_offset != 1
+                else ""
+            )
             raise TrainingError(
-                f"{out} validated on {', '.join(held)}, where --inner-val now holds out "
-                f"{', '.join(val_ids)}; cannot skip or resume it: train into another --runs"
+                f"{out} validated on {', '.join(held)}, where {asked} holds out "
+                f"{', '.join(val_ids)} (another offset, or a split from before it rotated); "
+                f"cannot skip or resume it: train into another --runs"
             )
         same = info.get("recipe") == config.recipe() and info.get("data_fingerprint") == fp
         refitted = not config.refit_gain or "gain_refit" in info  # the last step done

@@ -1,0 +1,100 @@
+"""The nested choice end to end (``tests.benchmarks.nested_choice``): inner runs choose,
+and only then is the held-out acquisition read."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from thermal_odometry_cli.training.fit import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two ``shift`` recipes on the tiny preset's fold 1 (1 epoch each), each trained with
+    ``--inner-val`` into ``iv-NAME`` and on every training acquisition into ``ho-NAME``."""
+    root = tmp_path_factory.mktemp("nested")
+    options = {"a": {}, "b": {"warp": 2}}
+    for name, opts in options.items():
+        for kind, inner in (("iv", True), ("ho", False)):
+            train(
+                TrainConfig(
+                    data=tiny_with_folds,
+                    runs=root / f"{kind}-{name}",
+                    fold=1,
+                    epochs=1,
+                    threads=1,
+                    model="shift",
+                    model_options=opts,
+                    inner_val=inner,
+                )
+            )
+    return root
+
+
+def _main(monkeypatch: pytest.MonkeyPatch, data: Path, *args: str) -> None:
+    from tests.benchmarks import nested_choice
+
+    monkeypatch.setattr(sys, "argv", ["nested_choice", "--data", str(data), *args])
+    nested_choice.main()
+
+
+def _recipes(root: Path, inner_of_b: str = "iv-b") -> list[str]:
+    out = []
+    for name, inner in (("a", "iv-a"), ("b", inner_of_b)):
+        out += ["--recipe", name, str(root / inner), str(root / f"ho-{name}")]
+    return out
+
+
+def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
+    tiny_with_folds: Path,
+    recipes: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from tests.benchmarks.flat_gain import _Windows
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.split import fold
+
+    test = fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds).test[0]
+    read: list[str] = []
+    real_call, real_every = _Windows.__call__, _Windows.every
+
+    def call(self: _Windows, acquisition: str) -> object:
+        read.append(acquisition)
+        return real_call(self, acquisition)
+
+    def every(self: _Windows, acquisition: str) -> object:
+        read.append(acquisition)
+        return real_every(self, acquisition)
+
+    monkeypatch.setattr(_Windows, "__call__", call)
+    monkeypatch.setattr(_Windows, "every", every)
+    _main(monkeypatch, tiny_with_folds, "--folds", "1", "--choose-only", *_recipes(recipes))
+    out = capsys.readouterr().out
+    assert test not in read and read  # the inner acquisitions only
+    assert "garden-03" in read  # the fold's inner garden acquisition
+    # 2 recipes: each alone and their mean, each member as trained or refitted: 8
+    lines = [ln for ln in out.splitlines() if "MACs" in ln and ln.startswith("  ")]
+    assert len(lines) == 8 and sum("<- chosen" in ln for ln in lines) == 1
+    chosen = next(ln for ln in lines if "<- chosen" in ln)
+    needs = next(ln for ln in out.splitlines() if "needs the held-out runs of" in ln)
+    members = chosen[2:62].strip().removeprefix("mean of ").split(" + ")
+    assert needs.split(": ")[1].split(", ") == sorted({m.split()[0] for m in members})
+    assert "held out" in out and "RMSE" not in out  # no held-out number printed
+
+    # without --choose-only the held-out acquisition is read, after the choice
+    read.clear()
+    _main(monkeypatch, tiny_with_folds, "--folds", "1", *_recipes(recipes))
+    out = capsys.readouterr().out
+    assert test in read and read.index(test) > read.index("garden-03")
+    assert f"held out {test}: RMSE" in out and "| median | 1 folds |" in out
+
+
+def test_a_held_out_run_given_as_an_inner_one_is_refused(
+    tiny_with_folds: Path, recipes: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with pytest.raises(SystemExit, match="is not fold 1's --inner-val run"):
+        _main(monkeypatch, tiny_with_folds, "--folds", "1", *_recipes(recipes, "ho-b"))
