@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -60,18 +61,16 @@ def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
 
     test = fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds).test[0]
     read: list[str] = []
-    real_call, real_every = _Windows.__call__, _Windows.every
 
-    def call(self: _Windows, acquisition: str) -> object:
-        read.append(acquisition)
-        return real_call(self, acquisition)
+    def recording(real: Any) -> Any:  # the method, noting each acquisition it loads
+        def method(self: _Windows, acquisition: str) -> object:
+            read.append(acquisition)
+            return real(self, acquisition)
 
-    def every(self: _Windows, acquisition: str) -> object:
-        read.append(acquisition)
-        return real_every(self, acquisition)
+        return method
 
-    monkeypatch.setattr(_Windows, "__call__", call)
-    monkeypatch.setattr(_Windows, "every", every)
+    for name in ("__call__", "every"):
+        monkeypatch.setattr(_Windows, name, recording(getattr(_Windows, name)))
     _main(monkeypatch, tiny_with_folds, "--folds", "1", "--choose-only", *_recipes(recipes))
     out = capsys.readouterr().out
     assert test not in read and read  # the inner acquisitions only
@@ -81,7 +80,8 @@ def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
     assert len(lines) == 8 and sum("<- chosen" in ln for ln in lines) == 1
     chosen = next(ln for ln in lines if "<- chosen" in ln)
     needs = next(ln for ln in out.splitlines() if "needs the held-out runs of" in ln)
-    members = chosen[2:62].strip().removeprefix("mean of ").split(" + ")
+    name = chosen.strip().split("  ")[0]  # the candidate's name, padded before its score
+    members = name.removeprefix("mean of ").split(" + ")
     assert needs.split(": ")[1].split(", ") == sorted({m.split()[0] for m in members})
     assert "held out" in out and "RMSE" not in out  # no held-out number printed
 

@@ -374,7 +374,7 @@ def train(
         )
     if info is not None:
         held = info.get("inner_validation", {}).get("acquisitions", val_ids)
-        if config.inner_val and held != val_ids:  # from before the split rotated
+        if config.inner_val and held != val_ids:  # another offset, or an older split
             asked = "--inner-val" + (
                 f" --inner-val-offset {config.inner_val_offset}"
                 if config.inner_val_offset != 1
