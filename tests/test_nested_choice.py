@@ -14,17 +14,21 @@ from thermal_odometry_cli.training.fit import TrainConfig, train
 
 @pytest.fixture(scope="module")
 def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Two ``shift`` recipes on the tiny preset's fold 1 (1 epoch each), each trained with
-    ``--inner-val`` into ``iv-NAME`` and on every training acquisition into ``ho-NAME``."""
+    """Two ``shift`` recipes on the tiny preset (1 epoch each), each trained on fold 1
+    with ``--inner-val`` into ``iv-NAME`` and on every training acquisition into
+    ``ho-NAME``, and with ``--inner-val`` on fold 2 (garden-02; it validates on garden-01,
+    fold 1's held-out one); recipe ``a`` also on fold 3 (garden-03, which trains on
+    garden-01 and validates on garden-02)."""
     root = tmp_path_factory.mktemp("nested")
     options = {"a": {}, "b": {"warp": 2}}
     for name, opts in options.items():
-        for kind, inner in (("iv", True), ("ho", False)):
+        jobs = [("iv", True, 1), ("ho", False, 1), ("iv", True, 2)]
+        for kind, inner, k in jobs + [("iv", True, 3)] * (name == "a"):
             train(
                 TrainConfig(
                     data=tiny_with_folds,
                     runs=root / f"{kind}-{name}",
-                    fold=1,
+                    fold=k,
                     epochs=1,
                     threads=1,
                     model="shift",
@@ -42,6 +46,25 @@ def _main(monkeypatch: pytest.MonkeyPatch, data: Path, *args: str) -> None:
     nested_choice.main()
 
 
+@pytest.fixture
+def read(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Every acquisition the nested choice loads windows of, in order."""
+    from tests.benchmarks.flat_gain import _Windows
+
+    got: list[str] = []
+
+    def recording(real: Any) -> Any:  # the method, noting each acquisition it loads
+        def method(self: _Windows, acquisition: str) -> object:
+            got.append(acquisition)
+            return real(self, acquisition)
+
+        return method
+
+    for name in ("__call__", "every"):
+        monkeypatch.setattr(_Windows, name, recording(getattr(_Windows, name)))
+    return got
+
+
 def _recipes(root: Path, inner_of_b: str = "iv-b") -> list[str]:
     out = []
     for name, inner in (("a", "iv-a"), ("b", inner_of_b)):
@@ -52,25 +75,14 @@ def _recipes(root: Path, inner_of_b: str = "iv-b") -> list[str]:
 def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
     tiny_with_folds: Path,
     recipes: Path,
+    read: list[str],
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from tests.benchmarks.flat_gain import _Windows
     from thermal_odometry_cli.dataset.schema import Manifest
     from thermal_odometry_cli.dataset.split import fold
 
     test = fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds).test[0]
-    read: list[str] = []
-
-    def recording(real: Any) -> Any:  # the method, noting each acquisition it loads
-        def method(self: _Windows, acquisition: str) -> object:
-            read.append(acquisition)
-            return real(self, acquisition)
-
-        return method
-
-    for name in ("__call__", "every"):
-        monkeypatch.setattr(_Windows, name, recording(getattr(_Windows, name)))
     _main(monkeypatch, tiny_with_folds, "--folds", "1", "--choose-only", *_recipes(recipes))
     out = capsys.readouterr().out
     assert test not in read and read  # the inner acquisitions only
@@ -98,3 +110,26 @@ def test_a_held_out_run_given_as_an_inner_one_is_refused(
 ) -> None:
     with pytest.raises(SystemExit, match="is not fold 1's --inner-val run"):
         _main(monkeypatch, tiny_with_folds, "--folds", "1", *_recipes(recipes, "ho-b"))
+
+
+def test_share_inner_takes_the_other_folds_runs_that_never_trained_on_the_held_out_one(
+    tiny_with_folds: Path,
+    recipes: Path,
+    read: list[str],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ("--folds", "1", "--choose-only", "--share-inner")
+    _main(monkeypatch, tiny_with_folds, *args, *_recipes(recipes))
+    scored = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("fold 1 "))
+    # fold 2's run never trained on garden-01 and validates fold 1 on garden-02; fold 3's
+    # run of recipe a trained on garden-01, so it is not taken (nor would b's keys match)
+    assert scored.endswith("scored on garden-03, garden-02 (fold 2's offset 1)):")
+    assert "garden-01" not in read  # nor its refitted members' fit acquisitions
+    # without --share-inner, fold 1's own run alone
+    _main(monkeypatch, tiny_with_folds, *args[:3], *_recipes(recipes))
+    assert "(held out garden-01; scored on garden-03):" in capsys.readouterr().out
+    # one acquisition validated by two runs is refused
+    twice = f"{recipes / 'iv-a'},{recipes / 'iv-a'}"
+    with pytest.raises(SystemExit, match="fold 1: garden-03 is validated by both"):
+        _main(monkeypatch, tiny_with_folds, *args, "--recipe", "a", twice, str(recipes / "ho-a"))

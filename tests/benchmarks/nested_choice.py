@@ -18,7 +18,12 @@ at Nf=3, Nr=1). A fold's score of a candidate is the geometric mean of its RMSE 
 on the fold's inner acquisitions of the held-out acquisition's environment (one garden
 acquisition for a garden fold: the one just before it, :func:`inner_validation_split`;
 with ``--score-on all``, on all of them; with inner runs of offsets 1 and 2, on the
-acquisitions of both).
+acquisitions of both). With ``--share-inner`` a fold also takes the inner runs of the
+other folds of its environment that never trained on its held-out acquisition: a run
+trained without acquisitions a and b (fold a's, validating on b) validates fold b on a,
+so that a garden fold's runs of offsets 1 to 3 cover every one of its five training
+gardens. Its score is then on each of them, each by a model that never trained on it;
+an acquisition two runs would score is refused.
 The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. Only then
 is the held-out acquisition read: the same candidate, from the held-out runs, gives its
 RMSE on the segment windows and its heading error after 60 s over every frame. No
@@ -38,6 +43,7 @@ import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -99,13 +105,43 @@ def candidates(
     return out
 
 
-def _check(d: Path, info: dict, inner: list[str] | None, test: str, what: str) -> None:
+def _check(d: Path, info: dict[str, Any], inner: list[str] | None, test: str, what: str) -> None:
     """Refuse a run that is unfinished, or not ``what`` (its inner acquisitions, held out)."""
     if not info or info.get("epochs_done") != info.get("recipe", {}).get("epochs"):
         raise SystemExit(f"{d} is not a finished run")
     held = info.get("inner_validation", {}).get("acquisitions")
     if (held, info.get("test_acquisitions")) != (inner, [test]):
         raise SystemExit(f"{d} is not {what}")
+
+
+def _inner_runs(
+    m: Manifest, data: Path, k: int, inner: str, folds: list[int]
+) -> list[tuple[Path, list[str], list[str], str]]:
+    """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
+    the fold) of ``folds`` (``[k]``, or every fold of its environment with
+    ``--share-inner``): each as ``(run dir, its fit acquisitions, the acquisitions it
+    validates fold k on, a label)``. Fold k's own are required; another fold's is taken
+    where it exists and never trained on fold k's held-out acquisition."""
+    held = get_fold(m, k, data).test[0]
+    out = []
+    for root in inner.split(","):
+        for j in folds:
+            d = run_dir(Path(root.replace("{fold}", str(j))), 3, 1, j, "shift")
+            if j != k and not d.exists():
+                continue
+            info = read_run_info(d) or {}
+            offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
+            f = get_fold(m, j, data)
+            fit, val = inner_validation_split(m, list(f.train), f.test, offset)
+            if j != k and held not in val:
+                continue  # it trained on fold k's held-out acquisition
+            _check(d, info, val, f.test[0], f"fold {j}'s --inner-val run")
+            if j == k:
+                out.append((d, fit, val, "" if offset == 1 else f" (offset {offset})"))
+            else:  # fold j's held-out acquisition in place of fold k's
+                val = [f.test[0], *(a for a in val if a != held)]
+                out.append((d, fit, val, f" (fold {j}'s offset {offset})"))
+    return out
 
 
 def main() -> None:
@@ -133,6 +169,13 @@ def main() -> None:
         action="store_true",
         help="print each fold's choice and the held-out runs it needs; read no held-out data",
     )
+    ap.add_argument(
+        "--share-inner",
+        action="store_true",
+        help="also score each fold on the inner runs of the other folds of its environment "
+        "that never trained on its held-out acquisition (a run without a and b validates "
+        "fold a on b and fold b on a)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     max_macs = args.max_macs or count_macs(build_model("paper", nf=3, nr=1))
@@ -148,18 +191,21 @@ def main() -> None:
         test = f.test[0]
         preds: dict[tuple[str, bool], dict[str, np.ndarray]] = {}
         ys: dict[str, np.ndarray] = {}
+        same = [j for j in listed if env[get_fold(m, j, args.data).test[0]] == env[test]]
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
-            for i in inner.replace("{fold}", str(k)).split(","):
-                d = run_dir(Path(i), 3, 1, k, "shift")
-                info = read_run_info(d) or {}
-                offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
-                fit, val = inner_validation_split(m, list(f.train), [test], offset)
-                _check(d, info, val, test, f"fold {k}'s --inner-val run")
+            seen: dict[str, Path] = {}
+            for d, fit, val, label in _inner_runs(
+                m, args.data, k, inner, same if args.share_inner else [k]
+            ):
                 if n not in macs:
                     macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
                 group = [a for a in val if args.score_on == "all" or env[a] == env[test]]
-                keys = {a: a if offset == 1 else f"{a} (offset {offset})" for a in group}
+                for a in (a for a in group if env[a] == env[test]):
+                    if a in seen:
+                        raise SystemExit(f"fold {k}: {a} is validated by both {seen[a]} and {d}")
+                    seen[a] = d
+                keys = {a: a + label for a in group}
                 before, after, _ = _both(d, fit, {a: windows(a).x for a in group}, windows)
                 for a, key in keys.items():
                     preds[(n, False)][key], preds[(n, True)][key] = before[a], after[a]
