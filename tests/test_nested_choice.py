@@ -129,6 +129,12 @@ def test_share_inner_takes_the_other_folds_runs_that_never_trained_on_the_held_o
     # without --share-inner, fold 1's own run alone
     _main(monkeypatch, tiny_with_folds, *args[:3], *_recipes(recipes))
     assert "(held out garden-01; scored on garden-03):" in capsys.readouterr().out
+    # with it a fold's own run may be missing: fold 3 has no run of b, fold 1's validates it
+    b = ("--recipe", "b", str(recipes / "iv-b"), str(recipes / "ho-b"))
+    _main(monkeypatch, tiny_with_folds, "--folds", "3", "--choose-only", "--share-inner", *b)
+    assert "(held out garden-03; scored on garden-01 (fold 1's offset 1)):" in (
+        capsys.readouterr().out
+    )
     # one acquisition validated by two runs is refused
     twice = f"{recipes / 'iv-a'},{recipes / 'iv-a'}"
     with pytest.raises(SystemExit, match="fold 1: garden-03 is validated by both"):

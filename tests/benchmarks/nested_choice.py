@@ -115,19 +115,19 @@ def _check(d: Path, info: dict[str, Any], inner: list[str] | None, test: str, wh
 
 
 def _inner_runs(
-    m: Manifest, data: Path, k: int, inner: str, folds: list[int]
+    m: Manifest, data: Path, k: int, inner: str, share: list[int] | None
 ) -> list[tuple[Path, list[str], list[str], str]]:
     """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
-    the fold) of ``folds`` (``[k]``, or every fold of its environment with
-    ``--share-inner``): each as ``(run dir, its fit acquisitions, the acquisitions it
-    validates fold k on, a label)``. Fold k's own are required; another fold's is taken
-    where it exists and never trained on fold k's held-out acquisition."""
+    the fold): each as ``(run dir, its fit acquisitions, the acquisitions it validates
+    fold k on, a label)``. Without ``share`` fold k's own, each required; with it (the
+    folds of k's environment), every one of those folds' runs that exists and never
+    trained on fold k's held-out acquisition, fold k's own included."""
     held = get_fold(m, k, data).test[0]
     out = []
     for root in inner.split(","):
-        for j in folds:
+        for j in share or [k]:
             d = run_dir(Path(root.replace("{fold}", str(j))), 3, 1, j, "shift")
-            if j != k and not d.exists():
+            if share and not d.exists():
                 continue
             info = read_run_info(d) or {}
             offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
@@ -196,7 +196,7 @@ def main() -> None:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
             for d, fit, val, label in _inner_runs(
-                m, args.data, k, inner, same if args.share_inner else [k]
+                m, args.data, k, inner, same if args.share_inner else None
             ):
                 if n not in macs:
                     macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
@@ -210,6 +210,8 @@ def main() -> None:
                 for a, key in keys.items():
                     preds[(n, False)][key], preds[(n, True)][key] = before[a], after[a]
                     ys[key] = windows(a).y
+        if not ys:
+            raise SystemExit(f"fold {k}: no inner run validates it")
         if len({frozenset(p) for p in preds.values()}) != 1:
             raise SystemExit(
                 f"fold {k}: the recipes' inner runs validate on different acquisitions"
