@@ -4,6 +4,7 @@ and only then is the held-out acquisition read."""
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,11 +40,21 @@ def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     return root
 
 
-def _main(monkeypatch: pytest.MonkeyPatch, data: Path, *args: str) -> None:
+@pytest.fixture
+def choice(
+    tiny_with_folds: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> Callable[..., str]:
+    """A function that runs the nested choice on the tiny preset with these arguments and
+    returns what it printed."""
     from tests.benchmarks import nested_choice
 
-    monkeypatch.setattr(sys, "argv", ["nested_choice", "--data", str(data), *args])
-    nested_choice.main()
+    def run(*args: str) -> str:
+        argv = ["nested_choice", "--data", str(tiny_with_folds), *args]
+        monkeypatch.setattr(sys, "argv", argv)
+        nested_choice.main()
+        return capsys.readouterr().out
+
+    return run
 
 
 @pytest.fixture
@@ -73,18 +84,13 @@ def _recipes(root: Path, inner_of_b: str = "iv-b") -> list[str]:
 
 
 def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
-    tiny_with_folds: Path,
-    recipes: Path,
-    read: list[str],
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
+    tiny_with_folds: Path, recipes: Path, read: list[str], choice: Callable[..., str]
 ) -> None:
     from thermal_odometry_cli.dataset.schema import Manifest
     from thermal_odometry_cli.dataset.split import fold
 
     test = fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds).test[0]
-    _main(monkeypatch, tiny_with_folds, "--folds", "1", "--choose-only", *_recipes(recipes))
-    out = capsys.readouterr().out
+    out = choice("--folds", "1", "--choose-only", *_recipes(recipes))
     assert test not in read and read  # the inner acquisitions only
     assert "garden-03" in read  # the fold's inner garden acquisition
     # 2 recipes: each alone and their mean, each member as trained or refitted: 8
@@ -99,43 +105,35 @@ def test_choose_only_reads_no_held_out_acquisition_and_names_the_runs_it_needs(
 
     # without --choose-only the held-out acquisition is read, after the choice
     read.clear()
-    _main(monkeypatch, tiny_with_folds, "--folds", "1", *_recipes(recipes))
-    out = capsys.readouterr().out
+    out = choice("--folds", "1", *_recipes(recipes))
     assert test in read and read.index(test) > read.index("garden-03")
     assert f"held out {test}: RMSE" in out and "| median | 1 folds |" in out
 
 
 def test_a_held_out_run_given_as_an_inner_one_is_refused(
-    tiny_with_folds: Path, recipes: Path, monkeypatch: pytest.MonkeyPatch
+    recipes: Path, choice: Callable[..., str]
 ) -> None:
     with pytest.raises(SystemExit, match="is not fold 1's --inner-val run"):
-        _main(monkeypatch, tiny_with_folds, "--folds", "1", *_recipes(recipes, "ho-b"))
+        choice("--folds", "1", *_recipes(recipes, "ho-b"))
 
 
 def test_share_inner_takes_the_other_folds_runs_that_never_trained_on_the_held_out_one(
-    tiny_with_folds: Path,
-    recipes: Path,
-    read: list[str],
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
+    recipes: Path, read: list[str], choice: Callable[..., str]
 ) -> None:
     args = ("--folds", "1", "--choose-only", "--share-inner")
-    _main(monkeypatch, tiny_with_folds, *args, *_recipes(recipes))
-    scored = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("fold 1 "))
+    out = choice(*args, *_recipes(recipes))
+    scored = next(ln for ln in out.splitlines() if ln.startswith("fold 1 "))
     # fold 2's run never trained on garden-01 and validates fold 1 on garden-02; fold 3's
     # run of recipe a trained on garden-01, so it is not taken (nor would b's keys match)
     assert scored.endswith("scored on garden-03, garden-02 (fold 2's offset 1)):")
     assert "garden-01" not in read  # nor its refitted members' fit acquisitions
     # without --share-inner, fold 1's own run alone
-    _main(monkeypatch, tiny_with_folds, *args[:3], *_recipes(recipes))
-    assert "(held out garden-01; scored on garden-03):" in capsys.readouterr().out
+    assert "(held out garden-01; scored on garden-03):" in choice(*args[:3], *_recipes(recipes))
     # with it a fold's own run may be missing: fold 3 has no run of b, fold 1's validates it
     b = ("--recipe", "b", str(recipes / "iv-b"), str(recipes / "ho-b"))
-    _main(monkeypatch, tiny_with_folds, "--folds", "3", "--choose-only", "--share-inner", *b)
-    assert "(held out garden-03; scored on garden-01 (fold 1's offset 1)):" in (
-        capsys.readouterr().out
-    )
+    out = choice("--folds", "3", "--choose-only", "--share-inner", *b)
+    assert "(held out garden-03; scored on garden-01 (fold 1's offset 1)):" in out
     # one acquisition validated by two runs is refused
     twice = f"{recipes / 'iv-a'},{recipes / 'iv-a'}"
     with pytest.raises(SystemExit, match="fold 1: garden-03 is validated by both"):
-        _main(monkeypatch, tiny_with_folds, *args, "--recipe", "a", twice, str(recipes / "ho-a"))
+        choice(*args, "--recipe", "a", twice, str(recipes / "ho-a"))
