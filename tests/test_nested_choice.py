@@ -19,12 +19,14 @@ def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     with ``--inner-val`` into ``iv-NAME`` and on every training acquisition into
     ``ho-NAME``, and with ``--inner-val`` on fold 2 (garden-02; it validates on garden-01,
     fold 1's held-out one); recipe ``a`` also on fold 3 (garden-03, which trains on
-    garden-01 and validates on garden-02)."""
+    garden-01 and validates on garden-02), and on fold 1 with ``--inner-val-offset 2``
+    into ``iv2-a`` (it validates on garden-02)."""
     root = tmp_path_factory.mktemp("nested")
     options = {"a": {}, "b": {"warp": 2}}
     for name, opts in options.items():
-        jobs = [("iv", True, 1), ("ho", False, 1), ("iv", True, 2)]
-        for kind, inner, k in jobs + [("iv", True, 3)] * (name == "a"):
+        jobs = [("iv", True, 1, 1), ("ho", False, 1, 1), ("iv", True, 2, 1)]
+        more = [("iv", True, 3, 1), ("iv2", True, 1, 2)] if name == "a" else []
+        for kind, inner, k, offset in jobs + more:
             train(
                 TrainConfig(
                     data=tiny_with_folds,
@@ -35,6 +37,7 @@ def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> 
                     model="shift",
                     model_options=opts,
                     inner_val=inner,
+                    inner_val_offset=offset,
                 )
             )
     return root
@@ -73,6 +76,22 @@ def read(monkeypatch: pytest.MonkeyPatch) -> list[str]:
 
     for name in ("__call__", "every"):
         monkeypatch.setattr(_Windows, name, recording(getattr(_Windows, name)))
+    return got
+
+
+@pytest.fixture
+def fits(monkeypatch: pytest.MonkeyPatch) -> dict[tuple[str, str], list[str]]:
+    """What each inner run's refitted members are refitted on, by (``--runs``, fold)."""
+    from tests.benchmarks import nested_choice
+    from tests.benchmarks.flat_gain import _both as real
+
+    got: dict[tuple[str, str], list[str]] = {}
+
+    def both(d: Path, fit: list[str], *args: Any) -> Any:
+        got[(d.parts[-4], d.name)] = list(fit)
+        return real(d, fit, *args)
+
+    monkeypatch.setattr(nested_choice, "_both", both)
     return got
 
 
@@ -118,7 +137,10 @@ def test_a_held_out_run_given_as_an_inner_one_is_refused(
 
 
 def test_share_inner_takes_the_other_folds_runs_that_never_trained_on_the_held_out_one(
-    recipes: Path, read: list[str], choice: Callable[..., str]
+    recipes: Path,
+    read: list[str],
+    fits: dict[tuple[str, str], list[str]],
+    choice: Callable[..., str],
 ) -> None:
     args = ("--folds", "1", "--choose-only", "--share-inner")
     out = choice(*args, *_recipes(recipes))
@@ -127,13 +149,29 @@ def test_share_inner_takes_the_other_folds_runs_that_never_trained_on_the_held_o
     # run of recipe a trained on garden-01, so it is not taken (nor would b's keys match)
     assert scored.endswith("scored on garden-03, garden-02 (fold 2's offset 1)):")
     assert "garden-01" not in read  # nor its refitted members' fit acquisitions
+    # fold 2's run is refitted on its own fit acquisitions, not on fold 1's
+    assert not {"garden-01", "garden-02"} & set(fits[("iv-a", "fold-2")])
+    assert "garden-02" in fits[("iv-a", "fold-1")]
     # without --share-inner, fold 1's own run alone
     assert "(held out garden-01; scored on garden-03):" in choice(*args[:3], *_recipes(recipes))
     # with it a fold's own run may be missing: fold 3 has no run of b, fold 1's validates it
     b = ("--recipe", "b", str(recipes / "iv-b"), str(recipes / "ho-b"))
     out = choice("--folds", "3", "--choose-only", "--share-inner", *b)
     assert "(held out garden-03; scored on garden-01 (fold 1's offset 1)):" in out
+    assert "fold 3: no run " in out and "other folds' runs stand in" in out
     # one acquisition validated by two runs is refused
     twice = f"{recipes / 'iv-a'},{recipes / 'iv-a'}"
     with pytest.raises(SystemExit, match="fold 1: garden-03 is validated by both"):
         choice(*args, "--recipe", "a", twice, str(recipes / "ho-a"))
+
+
+def test_share_inner_takes_the_folds_own_run_first(
+    recipes: Path, fits: dict[tuple[str, str], list[str]], choice: Callable[..., str]
+) -> None:
+    # fold 1's offset-2 run validates garden-02, which fold 2's run would validate too:
+    # fold 1's own is taken and fold 2's left out
+    inner = f"{recipes / 'iv-a'},{recipes / 'iv2-a'}"
+    args = ("--folds", "1", "--choose-only", "--share-inner")
+    out = choice(*args, "--recipe", "a", inner, str(recipes / "ho-a"))
+    assert "(held out garden-01; scored on garden-03, garden-02 (offset 2)):" in out
+    assert ("iv-a", "fold-2") not in fits and ("iv2-a", "fold-1") in fits

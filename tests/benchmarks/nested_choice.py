@@ -21,9 +21,11 @@ with ``--score-on all``, on all of them; with inner runs of offsets 1 and 2, on 
 acquisitions of both). With ``--share-inner`` a fold also takes the inner runs of the
 other folds of its environment that never trained on its held-out acquisition: a run
 trained without acquisitions a and b (fold a's, validating on b) validates fold b on a,
-so that a garden fold's runs of offsets 1 to 3 cover every one of its five training
-gardens. Its score is then on each of them, each by a model that never trained on it;
-an acquisition two runs would score is refused.
+so that offsets 1 and 2 of every garden fold and offset 3 of half of them cover each
+fold's five training gardens. Its score is then on each of them, each by a model that
+never trained on it. The fold's own runs come first: another fold's run on an
+acquisition they already validate is left out, and two of its own on one acquisition
+are refused.
 The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. Only then
 is the held-out acquisition read: the same candidate, from the held-out runs, gives its
 RMSE on the segment windows and its heading error after 60 s over every frame. No
@@ -116,18 +118,21 @@ def _check(d: Path, info: dict[str, Any], inner: list[str] | None, test: str, wh
 
 def _inner_runs(
     m: Manifest, data: Path, k: int, inner: str, share: list[int] | None
-) -> list[tuple[Path, list[str], list[str], str]]:
+) -> list[tuple[Path, list[str], list[str], str, bool]]:
     """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
-    the fold): each as ``(run dir, its fit acquisitions, the acquisitions it validates
-    fold k on, a label)``. Without ``share`` fold k's own, each required; with it (the
-    folds of k's environment), every one of those folds' runs that exists and never
-    trained on fold k's held-out acquisition, fold k's own included."""
+    the fold), its own first: each as ``(run dir, its fit acquisitions, the acquisitions
+    it validates fold k on, a label, whether it is fold k's own)``. Without ``share``
+    fold k's own, each required; with it (the folds of k's environment), every one of
+    those folds' runs that exists and never trained on fold k's held-out acquisition,
+    fold k's own included."""
     held = get_fold(m, k, data).test[0]
     out = []
-    for root in inner.split(","):
-        for j in share or [k]:
+    for j in sorted(share or [k], key=lambda j: j != k):
+        for root in inner.split(","):
             d = run_dir(Path(root.replace("{fold}", str(j))), 3, 1, j, "shift")
             if share and not d.exists():
+                if j == k:
+                    print(f"fold {k}: no run {d}; other folds' runs stand in")
                 continue
             info = read_run_info(d) or {}
             offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
@@ -135,12 +140,13 @@ def _inner_runs(
             fit, val = inner_validation_split(m, list(f.train), f.test, offset)
             if j != k and held not in val:
                 continue  # it trained on fold k's held-out acquisition
+            assert held not in fit  # nor in what a refitted member is refitted on
             _check(d, info, val, f.test[0], f"fold {j}'s --inner-val run")
             if j == k:
-                out.append((d, fit, val, "" if offset == 1 else f" (offset {offset})"))
+                out.append((d, fit, val, "" if offset == 1 else f" (offset {offset})", True))
             else:  # fold j's held-out acquisition in place of fold k's
                 val = [f.test[0], *(a for a in val if a != held)]
-                out.append((d, fit, val, f" (fold {j}'s offset {offset})"))
+                out.append((d, fit, val, f" (fold {j}'s offset {offset})", False))
     return out
 
 
@@ -195,13 +201,16 @@ def main() -> None:
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
-            for d, fit, val, label in _inner_runs(
+            for d, fit, val, label, own in _inner_runs(
                 m, args.data, k, inner, same if args.share_inner else None
             ):
                 if n not in macs:
                     macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
                 group = [a for a in val if args.score_on == "all" or env[a] == env[test]]
-                for a in (a for a in group if env[a] == env[test]):
+                mine = [a for a in group if env[a] == env[test]]
+                if any(a in seen for a in mine) and not own:
+                    continue  # another fold's run, on what the fold's own runs validate
+                for a in mine:
                     if a in seen:
                         raise SystemExit(f"fold {k}: {a} is validated by both {seen[a]} and {d}")
                     seen[a] = d
