@@ -53,6 +53,7 @@ import torch
 from tests.benchmarks.flat_gain import _both, _heading, _rmse, _Windows
 from tests.benchmarks.physics_results import _folds
 from thermal_odometry_cli.dataset.schema import Manifest
+from thermal_odometry_cli.dataset.split import Fold, read_folds
 from thermal_odometry_cli.dataset.split import fold as get_fold
 from thermal_odometry_cli.model.checkpoint import load_model, read_run_info, run_dir
 from thermal_odometry_cli.model.zoo import build_model, count_macs
@@ -117,15 +118,15 @@ def _check(d: Path, info: dict[str, Any], inner: list[str] | None, test: str, wh
 
 
 def _inner_runs(
-    m: Manifest, data: Path, k: int, inner: str, share: list[int] | None
+    m: Manifest, folds: dict[int, Fold], k: int, inner: str, share: list[int] | None
 ) -> list[tuple[Path, list[str], list[str], str, bool]]:
     """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
     the fold), its own first: each as ``(run dir, its fit acquisitions, the acquisitions
     it validates fold k on, a label, whether it is fold k's own)``. Without ``share``
     fold k's own, each required; with it (the folds of k's environment), every one of
     those folds' runs that exists and never trained on fold k's held-out acquisition,
-    fold k's own included."""
-    held = get_fold(m, k, data).test[0]
+    fold k's own included. ``folds``: the manifest's folds by number."""
+    held = folds[k].test[0]
     out = []
     for j in sorted(share or [k], key=lambda j: j != k):
         for root in inner.split(","):
@@ -136,7 +137,7 @@ def _inner_runs(
                 continue
             info = read_run_info(d) or {}
             offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
-            f = get_fold(m, j, data)
+            f = folds[j]
             fit, val = inner_validation_split(m, list(f.train), f.test, offset)
             if j != k and held not in val:
                 continue  # it trained on fold k's held-out acquisition
@@ -188,6 +189,7 @@ def main() -> None:
     m = Manifest.read(args.data)
     env = {a.id: a.environment for a in m.acquisitions}
     listed = [int(f["fold"]) for f in (m.folds or {}).get("folds", [])]
+    by_number = {f.fold: f for f in read_folds(m, args.data)}
     windows = _Windows(args.data)
     macs: dict[str, int] = {}
     rows = []
@@ -197,12 +199,12 @@ def main() -> None:
         test = f.test[0]
         preds: dict[tuple[str, bool], dict[str, np.ndarray]] = {}
         ys: dict[str, np.ndarray] = {}
-        same = [j for j in listed if env[get_fold(m, j, args.data).test[0]] == env[test]]
+        same = [j for j in listed if env[by_number[j].test[0]] == env[test]]
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
             for d, fit, val, label, own in _inner_runs(
-                m, args.data, k, inner, same if args.share_inner else None
+                m, by_number, k, inner, same if args.share_inner else None
             ):
                 if n not in macs:
                     macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
