@@ -19,21 +19,25 @@ def recipes(tiny_with_folds: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     with ``--inner-val`` into ``iv-NAME`` and on every training acquisition into
     ``ho-NAME``, and with ``--inner-val`` on fold 2 (garden-02; it validates on garden-01,
     fold 1's held-out one); recipe ``a`` also on fold 3 (garden-03, which trains on
-    garden-01 and validates on garden-02), and on fold 1 with ``--inner-val-offset 2``
-    into ``iv2-a`` (it validates on garden-02)."""
+    garden-01 and validates on garden-02), on fold 1 with ``--inner-val-offset 2``
+    into ``iv2-a`` (it validates on garden-02), and on fold 1 with ``--seed 1`` into
+    ``iv-a-s1`` and ``ho-a-s1``."""
     root = tmp_path_factory.mktemp("nested")
     options = {"a": {}, "b": {"warp": 2}}
     for name, opts in options.items():
-        jobs = [("iv", True, 1, 1), ("ho", False, 1, 1), ("iv", True, 2, 1)]
-        more = [("iv", True, 3, 1), ("iv2", True, 1, 2)] if name == "a" else []
-        for kind, inner, k, offset in jobs + more:
+        jobs = [("iv", True, 1, 1, 0), ("ho", False, 1, 1, 0), ("iv", True, 2, 1, 0)]
+        if name == "a":
+            jobs += [("iv", True, 3, 1, 0), ("iv2", True, 1, 2, 0)]
+            jobs += [("iv", True, 1, 1, 1), ("ho", False, 1, 1, 1)]
+        for kind, inner, k, offset, seed in jobs:
             train(
                 TrainConfig(
                     data=tiny_with_folds,
-                    runs=root / f"{kind}-{name}",
+                    runs=root / f"{kind}-{name}{f'-s{seed}' if seed else ''}",
                     fold=k,
                     epochs=1,
                     threads=1,
+                    seed=seed,
                     model="shift",
                     model_options=opts,
                     inner_val=inner,
@@ -175,3 +179,58 @@ def test_share_inner_takes_the_folds_own_run_first(
     out = choice(*args, "--recipe", "a", inner, str(recipes / "ho-a"))
     assert "(held out garden-01; scored on garden-03, garden-02 (offset 2)):" in out
     assert ("iv-a", "fold-2") not in fits and ("iv2-a", "fold-1") in fits
+
+
+def _scores(out: str) -> dict[str, tuple[float, int]]:
+    """Each candidate's inner score and MACs, by name, from the nested choice's output."""
+    rows = [ln[2:].rsplit(" MACs", 1)[0] for ln in out.splitlines() if ln.startswith("  ")]
+    return {
+        r[:60].strip(): (float(r[60:].split()[0]), int(r[60:].split()[1].replace(",", "")))
+        for r in rows
+        if r[60:].split()
+    }
+
+
+def test_seeds_joined_by_plus_are_one_member_the_mean_of_their_speeds(
+    tiny_with_folds: Path, recipes: Path, choice: Callable[..., str]
+) -> None:
+    from tests.benchmarks.flat_gain import _both, _rmse, _Windows
+    from thermal_odometry_cli.dataset.schema import Manifest
+    from thermal_odometry_cli.dataset.split import fold
+    from thermal_odometry_cli.training.fit import inner_validation_split
+
+    def join(*runs: str) -> str:
+        return "+".join(str(recipes / r) for r in runs)
+
+    def mean(runs: tuple[str, str], fit: list[str], a: str, x: Any) -> list[Any]:
+        """The two seeds' mean speed on ``x``: as trained, and each refitted on ``fit``."""
+        got = [
+            _both(recipes / r / "shift" / "nf3-nr1" / "fold-1", fit, {a: x}, windows) for r in runs
+        ]
+        return [(got[0][i][a] + got[1][i][a]) / 2 for i in (0, 1)]
+
+    windows = _Windows(tiny_with_folds)
+    f = fold(Manifest.read(tiny_with_folds), 1, tiny_with_folds)
+    one = ("--recipe", "a", str(recipes / "iv-a"), str(recipes / "ho-a"))
+    two = ("--recipe", "a2", join("iv-a", "iv-a-s1"), join("ho-a", "ho-a-s1"))
+    scores = _scores(choice("--folds", "1", "--choose-only", "--max-macs", "9999999", *one, *two))
+    # fold 1 scores on garden-03: the mean of the two seeds' speeds there
+    inner = windows("garden-03")
+    fit, _ = inner_validation_split(Manifest.read(tiny_with_folds), list(f.train), f.test)
+    as_trained, refitted = mean(("iv-a", "iv-a-s1"), fit, "garden-03", inner.x)
+    assert scores["a2"][0] == pytest.approx(_rmse(as_trained, inner.y), abs=1e-3)
+    assert scores["a2 refitted"][0] == pytest.approx(_rmse(refitted, inner.y), abs=1e-3)
+    assert scores["a2"][1] == 2 * scores["a"][1]  # the seeds' MACs add up
+    assert "mean of a + a2 refitted" in scores  # and it combines like any recipe
+    # the held-out member is the mean of the held-out seeds, each refitted on its own
+    out = choice("--folds", "1", *two)
+    chosen = next(ln for ln in out.splitlines() if "<- chosen" in ln)
+    every, at, _ = windows.every(f.test[0])
+    speeds = mean(("ho-a", "ho-a-s1"), list(f.train), f.test[0], every.x)["refitted" in chosen]
+    want = _rmse(speeds[at], windows(f.test[0]).y)
+    got = float(out.split(f"held out {f.test[0]}: RMSE ")[1].split()[0])
+    assert got == pytest.approx(want, abs=0.006)
+    # two runs of one seed, or of two recipes, are refused
+    for pair in (("iv-a", "iv-a"), ("iv-a", "iv-b")):
+        with pytest.raises(SystemExit, match="are not seeds of one recipe"):
+            choice("--folds", "1", "--choose-only", "--recipe", "x", join(*pair), "unused")

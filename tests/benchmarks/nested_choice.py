@@ -6,26 +6,29 @@ Run on demand (not part of the test suite):
     python -m tests.benchmarks.nested_choice --data paper-real --folds 13-18 \\
         --recipe sp 'runs-iv{fold}-sp' runs-sp --recipe spz 'runs-iv{fold}-spz' runs-spz
 
-Each ``--recipe NAME INNER HELD_OUT`` names a recipe, the ``--runs`` of its ``--inner-val``
-training for each fold (``{fold}`` is replaced by the fold's number; several, joined by
-commas, for inner runs of several ``--inner-val-offset``) and the ``--runs`` of its
-held-out training (every training acquisition). The candidates of a fold are every
-recipe alone and the mean of every subset of them (``todo eval``'s ensemble), each member
-as trained or with its gain refitted on its own training acquisitions
-(:func:`~thermal_odometry_cli.training.gain.refit_gain`, as ``todo train --refit-gain``
-does), with at most ``--max-macs`` multiply-accumulates in all (default: the paper CNN's
-at Nf=3, Nr=1). A fold's score of a candidate is the geometric mean of its RMSE (deg/s)
-on the fold's inner acquisitions of the held-out acquisition's environment (one garden
-acquisition for a garden fold: the one just before it, :func:`inner_validation_split`;
-with ``--score-on all``, on all of them; with inner runs of offsets 1 and 2, on the
-acquisitions of both). With ``--share-inner`` a fold also takes the inner runs of the
-other folds of its environment that never trained on its held-out acquisition: a run
-trained without acquisitions a and b (fold a's, validating on b) validates fold b on a,
-so that offsets 1 and 2 of every garden fold and offset 3 of half of them cover each
-fold's five training gardens. Its score is then on each of them, each by a model that
-never trained on it. The fold's own runs come first: another fold's run on an
-acquisition they already validate is left out, and two of its own on one acquisition
-are refused.
+Each ``--recipe NAME INNER HELD_OUT`` names a recipe, the ``--runs`` of its
+``--inner-val`` training for each fold (``{fold}`` is replaced by the fold's number;
+several, joined by commas, for inner runs of several ``--inner-val-offset``) and the
+``--runs`` of its held-out training (every training acquisition). The candidates of a
+fold are every recipe alone and the mean of every subset of them (``todo eval``'s
+ensemble), each member as trained or with its gain refitted on its own training
+acquisitions (:func:`~thermal_odometry_cli.training.gain.refit_gain`, as ``todo train
+--refit-gain`` does), with at most ``--max-macs`` multiply-accumulates in all (default:
+the paper CNN's at Nf=3, Nr=1). A fold's score of a candidate is the geometric mean of
+its RMSE (deg/s) on the fold's inner acquisitions of the held-out acquisition's
+environment (one garden acquisition for a garden fold: the one just before it,
+:func:`inner_validation_split`; with ``--score-on all``, on all of them; with inner runs
+of offsets 1 and 2, on the acquisitions of both). Runs joined by ``+`` (in INNER, within
+each offset, and in HELD_OUT) are seeds of one recipe, its member the mean of their
+speeds (each seed refitted on its own): their multiply-accumulates add up, and runs
+whose recipes differ in more than the seed, or share one, are refused. With
+``--share-inner`` a fold also takes the inner runs of the other folds of its environment
+that never trained on its held-out acquisition: a run trained without acquisitions a and
+b (fold a's, validating on b) validates fold b on a, so that offsets 1 and 2 of every
+garden fold and offset 3 of half of them cover each fold's five training gardens. Its
+score is then on each of them, each by a model that never trained on it. The fold's own
+runs come first: another fold's run on an acquisition they already validate is left out,
+and two of its own on one acquisition are refused.
 The fold takes the lowest; within ``--tolerance`` (1%) of it, the fewest MACs. Only then
 is the held-out acquisition read: the same candidate, from the held-out runs, gives its
 RMSE on the segment windows and its heading error after 60 s over every frame. No
@@ -117,12 +120,40 @@ def _check(d: Path, info: dict[str, Any], inner: list[str] | None, test: str, wh
         raise SystemExit(f"{d} is not {what}")
 
 
+def _seeds(root: str, k: int) -> tuple[Path, ...]:
+    """Fold ``k``'s run dirs of ``root`` (``{fold}`` for the fold; seeds joined by
+    ``+``)."""
+    return tuple(
+        run_dir(Path(r.replace("{fold}", str(k))), 3, 1, k, "shift") for r in root.split("+")
+    )
+
+
+def _check_seeds(dirs: tuple[Path, ...]) -> None:
+    """Refuse seeds of one member whose recipes differ in more than the seed, or share one."""
+    recipes = [dict((read_run_info(d) or {}).get("recipe", {})) for d in dirs]
+    seeds = [r.pop("seed", None) for r in recipes]
+    if len(set(seeds)) != len(seeds) or any(r != recipes[0] for r in recipes):
+        raise SystemExit(f"{' + '.join(map(str, dirs))} are not seeds of one recipe")
+
+
+def _mean_both(
+    dirs: tuple[Path, ...], fit: list[str], xs: dict[str, np.ndarray], windows: _Windows
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The mean over the seeds ``dirs`` of their speeds on ``xs``, as trained and with
+    each seed's gain refitted on ``fit``."""
+    both = [_both(d, fit, xs, windows) for d in dirs]
+    before = {a: np.mean([b[0][a] for b in both], axis=0) for a in xs}
+    after = {a: np.mean([b[1][a] for b in both], axis=0) for a in xs}
+    return before, after
+
+
 def _inner_runs(
     m: Manifest, folds: dict[int, Fold], k: int, inner: str, share: list[int] | None
-) -> list[tuple[Path, list[str], list[str], str, bool]]:
+) -> list[tuple[tuple[Path, ...], list[str], list[str], str, bool]]:
     """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
-    the fold), its own first: each as ``(run dir, its fit acquisitions, the acquisitions
-    it validates fold k on, a label, whether it is fold k's own)``. Without ``share``
+    the fold, seeds joined by ``+``), its own first: each as ``(run dirs, one per seed,
+    its fit acquisitions, the acquisitions it validates fold k on, a label, whether it
+    is fold k's own)``. Without ``share``
     fold k's own, each required; with it (the folds of k's environment), every one of
     those folds' runs that exists and never trained on fold k's held-out acquisition,
     fold k's own included. ``folds``: the manifest's folds by number."""
@@ -130,24 +161,28 @@ def _inner_runs(
     out = []
     for j in sorted(share or [k], key=lambda j: j != k):
         for root in inner.split(","):
-            d = run_dir(Path(root.replace("{fold}", str(j))), 3, 1, j, "shift")
-            if share and not d.exists():
+            dirs = _seeds(root, j)
+            if share and not all(d.exists() for d in dirs):
                 if j == k:
-                    print(f"fold {k}: no run {d}; other folds' runs stand in")
+                    print(
+                        f"fold {k}: no run {' + '.join(map(str, dirs))}; other folds' runs stand in"
+                    )
                 continue
-            info = read_run_info(d) or {}
+            info = read_run_info(dirs[0]) or {}
             offset = int(info.get("recipe", {}).get("inner_val_offset", 1))
             f = folds[j]
             fit, val = inner_validation_split(m, list(f.train), f.test, offset)
             if j != k and held not in val:
                 continue  # it trained on fold k's held-out acquisition
             assert held not in fit  # nor in what a refitted member is refitted on
-            _check(d, info, val, f.test[0], f"fold {j}'s --inner-val run")
+            for d in dirs:
+                _check(d, read_run_info(d) or {}, val, f.test[0], f"fold {j}'s --inner-val run")
+            _check_seeds(dirs)
             if j == k:
-                out.append((d, fit, val, "" if offset == 1 else f" (offset {offset})", True))
+                out.append((dirs, fit, val, "" if offset == 1 else f" (offset {offset})", True))
             else:  # fold j's held-out acquisition in place of fold k's
                 val = [f.test[0], *(a for a in val if a != held)]
-                out.append((d, fit, val, f" (fold {j}'s offset {offset})", False))
+                out.append((dirs, fit, val, f" (fold {j}'s offset {offset})", False))
     return out
 
 
@@ -203,11 +238,12 @@ def main() -> None:
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
-            for d, fit, val, label, own in _inner_runs(
+            for dirs, fit, val, label, own in _inner_runs(
                 m, by_number, k, inner, same if args.share_inner else None
             ):
+                d = dirs[0]
                 if n not in macs:
-                    macs[n] = count_macs(load_model(d / "checkpoint.pt")[0])
+                    macs[n] = sum(count_macs(load_model(s / "checkpoint.pt")[0]) for s in dirs)
                 group = [a for a in val if args.score_on == "all" or env[a] == env[test]]
                 mine = [a for a in group if env[a] == env[test]]
                 if any(a in seen for a in mine) and not own:
@@ -217,7 +253,7 @@ def main() -> None:
                         raise SystemExit(f"fold {k}: {a} is validated by both {seen[a]} and {d}")
                     seen[a] = d
                 keys = {a: a + label for a in group}
-                before, after, _ = _both(d, fit, {a: windows(a).x for a in group}, windows)
+                before, after = _mean_both(dirs, fit, {a: windows(a).x for a in group}, windows)
                 for a, key in keys.items():
                     preds[(n, False)][key], preds[(n, True)][key] = before[a], after[a]
                     ys[key] = windows(a).y
@@ -242,9 +278,11 @@ def main() -> None:
         got = {}
         for n, _, held in args.recipe:
             if any(r == n for r, _ in pick.members):
-                d = run_dir(Path(held), 3, 1, k, "shift")
-                _check(d, read_run_info(d) or {}, None, test, f"fold {k}'s held-out run")
-                before, after, _ = _both(d, list(f.train), {test: every.x}, windows)
+                dirs = _seeds(held, k)
+                for d in dirs:
+                    _check(d, read_run_info(d) or {}, None, test, f"fold {k}'s held-out run")
+                _check_seeds(dirs)
+                before, after = _mean_both(dirs, list(f.train), {test: every.x}, windows)
                 got[(n, False)], got[(n, True)] = before[test], after[test]
         p = np.mean([got[mb] for mb in pick.members], axis=0)
         r, h = _rmse(p[at], windows(test).y), _heading(angle, every.start, p, m.sensor.fps)
