@@ -153,10 +153,10 @@ def _inner_runs(
     """Fold ``k``'s inner runs among ``inner`` (roots joined by commas, ``{fold}`` for
     the fold, seeds joined by ``+``), its own first: each as ``(run dirs, one per seed,
     its fit acquisitions, the acquisitions it validates fold k on, a label, whether it
-    is fold k's own)``. Without ``share``
-    fold k's own, each required; with it (the folds of k's environment), every one of
-    those folds' runs that exists and never trained on fold k's held-out acquisition,
-    fold k's own included. ``folds``: the manifest's folds by number."""
+    is fold k's own)``. Without ``share`` fold k's own, each required; with it (the
+    folds of k's environment), every one of those folds' runs that exists and never
+    trained on fold k's held-out acquisition, fold k's own included. ``folds``: the
+    manifest's folds by number."""
     held = folds[k].test[0]
     out = []
     for j in sorted(share or [k], key=lambda j: j != k):
