@@ -9,6 +9,7 @@ dodge a circle or an upward arrow hides it, it does not remove it.
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import pytest
@@ -152,3 +153,13 @@ def test_the_architecture_page_lists_the_layers_in_order() -> None:
     missing = [n for (n, _), p in zip(LAYERS, positions, strict=True) if p < 0]
     assert not missing, f"docs/architecture.md does not name the layers {missing}"
     assert positions == sorted(positions)
+
+
+BENCHMARKS = sorted(p.stem for p in (Path(__file__).parent / "benchmarks").glob("*.py"))
+
+
+@pytest.mark.parametrize("name", [b for b in BENCHMARKS if b != "__init__"])
+def test_every_benchmark_imports(name: str) -> None:
+    # benchmarks run on demand, so a name the package no longer exports would break
+    # a documented command unnoticed; importing each one catches it
+    importlib.import_module(f"tests.benchmarks.{name}")

@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,7 +140,7 @@ def main() -> None:
         gen = time.perf_counter() - t
         reader = bench_reader(root, args.repeats)
         size = sum(p.stat().st_size for p in root.rglob("*.parquet"))
-    result = {
+    result: dict[str, Any] = {
         "cpus": os.cpu_count(),
         "numpy": np.__version__,
         "writer": writer,

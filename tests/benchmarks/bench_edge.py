@@ -256,20 +256,21 @@ def main() -> None:
             report["latency"][threads] = _latency(estimators, args.repeats, threads)
         torch.set_num_threads(1)
         for k, e in estimators.items():
-            if e.source is None:
-                r = evaluate_baseline(data, fold, 3, 1, calibrate=False)
-            else:
-                r = evaluate_model(data, fold, e.source)
-            report["precision"][k] = {"rmse": r.rmse, "params": e.params, "macs": e.macs}
-        f = get_fold(Manifest.read(data), fold, data)
-        frames = load_frames(data, acquisitions=list(f.test), pixels="celsius")
+            rmse = (
+                evaluate_baseline(data, fold, 3, 1, calibrate=False).rmse
+                if e.source is None
+                else evaluate_model(data, fold, e.source).rmse
+            )
+            report["precision"][k] = {"rmse": rmse, "params": e.params, "macs": e.macs}
+        test = get_fold(Manifest.read(data), fold, data).test
+        frames = load_frames(data, acquisitions=list(test), pixels="celsius")
         x = make_windows(frames, 3, 1).x
         for run in runs:
             name = load_estimator(run).name
             fp32 = load_estimator(files[f"{name} onnx fp32"])(x)
-            int8 = load_estimator(files[f"{name} onnx int8"])(x)
+            quantised = load_estimator(files[f"{name} onnx int8"])(x)
             report["precision"][f"{name} onnx int8"]["rms_diff_from_fp32"] = float(
-                np.sqrt(np.mean((int8 - fp32) ** 2))
+                np.sqrt(np.mean((quantised - fp32) ** 2))
             )
         if args.live_seconds > 0:
             paper_int8 = next(v for k, v in files.items() if k.startswith("cnn onnx int8"))

@@ -25,8 +25,7 @@ import numpy as np
 import torch
 
 from thermal_odometry_cli.dataset.reader import load_frames
-from thermal_odometry_cli.dataset.windows import make_windows
-from thermal_odometry_cli.evaluation.estimators import Normalisation
+from thermal_odometry_cli.dataset.windows import Normalisation, make_windows
 from thermal_odometry_cli.model.checkpoint import load_model
 from thermal_odometry_cli.model.shift import NOMINAL_DEG_PER_PX, NOMINAL_FPS, MotionShiftNet
 

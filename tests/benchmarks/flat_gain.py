@@ -135,7 +135,7 @@ def main() -> None:
         got = [_both(d, list(f.train), {test: every.x}, windows) for d in dirs]
         pairs = [(b[test], a[test]) for b, a, _ in got]
         if len(pairs) > 1:
-            pairs.append(tuple(np.mean([p[i] for p in pairs], 0) for i in (0, 1)))  # type: ignore[arg-type]
+            pairs.append(tuple(np.mean([p[i] for p in pairs], 0) for i in (0, 1)))
         start = every.start
         row = [
             (

@@ -75,7 +75,7 @@ def main() -> None:
         members += [_refitted(r, info, inner[0], args.data) for r, info in pairs]
         names += [f"{r} refitted" for r in args.runs]
     # each candidate: the members it averages (one alone, or a subset: todo eval's mean)
-    cands = {names[k]: (k,) for k in range(len(members))}
+    cands: dict[str, tuple[int, ...]] = {names[k]: (k,) for k in range(len(members))}
     for n in range(2, len(members) + 1):
         for sub in itertools.combinations(range(len(members)), n):
             cands["mean of " + " + ".join(names[k] for k in sub)] = sub

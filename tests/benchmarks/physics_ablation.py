@@ -20,12 +20,13 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from typing import Any
+from unittest import mock
 
 import numpy as np
 
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
 from thermal_odometry_cli.evaluation.baseline import window_speeds
-from thermal_odometry_cli.sim import presets
+from thermal_odometry_cli.sim import physics, presets, scene
 from thermal_odometry_cli.sim.presets import PRESETS, AcquisitionSim, SimulateConfig
 
 NF = 3
@@ -80,20 +81,19 @@ def _score(batch: Any, fov_x: float, fps: float) -> float:
 def _render(config: SimulateConfig, env: str, index: int, frames: int, name: str) -> Any:
     only = name.startswith("only: ")
     sensor_off, mount_off, servo_on, world_on = _only(name[6:]) if only else OFF[name]
-    saved = presets.draw_mount, presets.build_world
+    saved = physics.draw_mount, scene.build_world
     sensor = config.sensor_draw()
     assert sensor is not None
     servo = config.servo_draw() if servo_on else None
-    try:
-        presets.draw_mount = lambda *a: replace(saved[0](*a), **mount_off)  # type: ignore[assignment]
-        if not world_on:
-            presets.build_world = lambda *a, physics, **k: saved[1](*a, **k)  # type: ignore[assignment]
+    world = saved[1] if world_on else lambda *a, physics, **k: saved[1](*a, **k)
+    with (
+        mock.patch.object(presets, "draw_mount", lambda *a: replace(saved[0](*a), **mount_off)),
+        mock.patch.object(presets, "build_world", world),
+    ):
         cfg = replace(config)
         object.__setattr__(cfg, "sensor_draw", lambda: replace(sensor, **sensor_off))
         object.__setattr__(cfg, "servo_draw", lambda: servo)
         return AcquisitionSim(cfg, env, index, frames).batch()
-    finally:
-        presets.draw_mount, presets.build_world = saved
 
 
 def main() -> None:

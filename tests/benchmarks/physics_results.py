@@ -212,7 +212,11 @@ def efficiency(by_physics: dict[str, dict[str, dict[int, dict[str, Any]]]]) -> N
     ``efficiency-by-speed.png``, in the working directory."""
     speeds = list(range(20, 201, 20))
     lines: dict[str, list[float]] = {}
-    for group, test in (("garden", lambda h: h.startswith("garden")), ("indoor", None)):
+
+    def garden(held_out: str) -> bool:
+        return held_out.startswith("garden")
+
+    for group, test in (("garden", garden), ("indoor", None)):
         rows_out = []
         for physics, rows in by_physics.items():
             for name, kind, key in _estimators(by_physics):
