@@ -1,9 +1,10 @@
-"""What each realistic effect costs the phase-correlation baseline: one acquisition rendered
-with every effect, then with each one turned off in turn.
+"""What each realistic effect costs the phase-correlation baseline (and trained runs): one
+acquisition rendered with every effect, then with each one turned off in turn.
 
 Run on demand (not part of the test suite; about 20 s per acquisition and variant):
 
     python -m tests.benchmarks.physics_ablation [--seed 0] [--acquisitions lab-04,garden-01]
+        [--run RUNS/shift/nf3-nr1/fold-13 ...]
 
 Each acquisition of the ``paper`` preset (its length there) is rendered under the
 realistic physics as ``todo simulate`` renders it, and again with one effect off (the
@@ -11,21 +12,30 @@ sensor's draw, the mount's or the servo's set to the ideal value, or the world b
 without its realistic additions), and under the ideal physics. The raw baseline
 (no lens remap, no gain) is scored on the windows of Nf=3 consecutive frames of one
 constant-speed segment, as ``todo baseline`` scores them. Then each effect alone
-("only: X off" renders X *on* and every other effect off). Prints a markdown table for
-docs/results.md. The numbers are simulated.
+("only: X off" renders X *on* and every other effect off), and the mount's roll and
+pitch each off alone. Each ``--run`` (a run
+directory, Nf=3, Nr=1) is scored as trained on the same windows of each rendering: the
+cost of each effect to a learned model, beside the baseline's. Give only runs that never
+trained on the acquisition (its fold's held-out run): the renderings are that
+acquisition's world. Prints a markdown table for docs/results.md. The numbers are
+simulated.
 """
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 from unittest import mock
 
 import numpy as np
+import torch
 
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
 from thermal_odometry_cli.evaluation.baseline import window_speeds
+from thermal_odometry_cli.evaluation.estimators import predict
+from thermal_odometry_cli.model.checkpoint import load_model
 from thermal_odometry_cli.sim import physics, presets, scene
 from thermal_odometry_cli.sim.presets import PRESETS, AcquisitionSim, SimulateConfig
 
@@ -56,6 +66,13 @@ OFF: dict[str, tuple[dict[str, Any], dict[str, Any], bool, bool]] = {
 }
 
 
+PARTS: dict[str, tuple[dict[str, Any], dict[str, Any], bool, bool]] = {
+    # parts of an effect of OFF, each off alone (not among the "only" renderings)
+    "mount roll off": ({}, {"roll_deg": 0.0}, True, True),
+    "mount pitch off": ({}, {"pitch_deg": 0.0}, True, True),
+}
+
+
 def _only(name: str) -> tuple[dict[str, Any], dict[str, Any], bool, bool]:
     """Every effect off but ``name``'s."""
     sensor: dict[str, Any] = {}
@@ -67,20 +84,27 @@ def _only(name: str) -> tuple[dict[str, Any], dict[str, Any], bool, bool]:
     return sensor, mount, name == "servo errors off", name == "world additions off (ideal world)"
 
 
-def _score(batch: Any, fov_x: float, fps: float) -> float:
+def _score(batch: Any, fov_x: float, fps: float, runs: list[Any]) -> list[float]:
+    """The RMSE (deg/s) of the raw baseline, then of each ``(model, scale)`` in ``runs``, on
+    the windows of NF frames of one constant-speed segment."""
     seg = batch.segment_id
     start = np.flatnonzero(
         (seg[: -NF + 1] >= 0) & (seg[: -NF + 1] == seg[NF - 1 :]) & (seg[: -NF + 1] == seg[1:-1])
     )
     pixels = batch.pixels.astype(np.float64) / 100.0
-    est = window_speeds(pixels, start, NF, fov_x, fps)
     y = batch.speed_dps[start + NF - 1].astype(np.float64)
-    return float(np.sqrt(np.mean((est - y) ** 2)))
+    ests = [window_speeds(pixels, start, NF, fov_x, fps)]
+    if runs:
+        x = np.stack([pixels[start + j] for j in range(NF)], axis=1).astype(np.float32)
+        ests += [predict(model, scale, x).astype(np.float64) for model, scale in runs]
+    return [float(np.sqrt(np.mean((e - y) ** 2))) for e in ests]
 
 
 def _render(config: SimulateConfig, env: str, index: int, frames: int, name: str) -> Any:
     only = name.startswith("only: ")
-    sensor_off, mount_off, servo_on, world_on = _only(name[6:]) if only else OFF[name]
+    sensor_off, mount_off, servo_on, world_on = (
+        _only(name[6:]) if only else OFF.get(name) or PARTS[name]
+    )
     saved = physics.draw_mount, scene.build_world
     sensor = config.sensor_draw()
     assert sensor is not None
@@ -100,31 +124,39 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--acquisitions", default="lab-04,garden-01")
+    ap.add_argument("--run", type=Path, action="append", default=[], help="a run directory")
     args = ap.parse_args()
+    torch.set_num_threads(1)
+    runs = [load_model(d / "checkpoint.pt") for d in args.run]
+    for d, (model, _) in zip(args.run, runs, strict=True):
+        if getattr(model, "nf", NF) != NF:
+            raise SystemExit(f"{d} is not an Nf={NF} run")
     config = SimulateConfig(preset="paper", seed=args.seed)
     ideal = SimulateConfig(preset="paper", seed=args.seed, physics="ideal")
     fov_x, fps = config.sensor.fov_deg[0], config.sensor.fps
     acqs = args.acquisitions.split(",")
-    table: dict[str, list[float]] = {}
+    table: dict[str, list[list[float]]] = {}
     for acq in acqs:
         env, _, idx = acq.partition("-")
         index = int(idx)
         frames = PRESETS["paper"][env][index - 1]
         assert env in ENVIRONMENTS
-        names = [*OFF, *(f"only: {n}" for n in OFF if n != "all effects")]
+        names = [*OFF, *PARTS, *(f"only: {n}" for n in OFF if n != "all effects")]
         for name in names:
             table.setdefault(name, []).append(
-                _score(_render(config, env, index, frames, name), fov_x, fps)
+                _score(_render(config, env, index, frames, name), fov_x, fps, runs)
             )
         table.setdefault("ideal physics", []).append(
-            _score(AcquisitionSim(ideal, env, index, frames).batch(), fov_x, fps)
+            _score(AcquisitionSim(ideal, env, index, frames).batch(), fov_x, fps, runs)
         )
-    print("| rendered with | " + " | ".join(f"{a}: raw baseline RMSE (deg/s)" for a in acqs) + " |")
-    print("|---|" + "---|" * len(acqs))
+    who = ["raw baseline", *(str(d) for d in args.run)]
+    heads = [f"{a}: {w} RMSE (deg/s)" for a in acqs for w in who]
+    print("| rendered with | " + " | ".join(heads) + " |")
+    print("|---|" + "---|" * len(heads))
     for name, vals in table.items():
         if name.startswith("only: "):  # "only: lens blur off" renders the blur alone
             name = "only the " + name[6:].split(" off")[0] + " (every other effect off)"
-        print(f"| {name} | " + " | ".join(f"{x:.2f}" for x in vals) + " |")
+        print(f"| {name} | " + " | ".join(f"{x:.2f}" for v in vals for x in v) + " |")
 
 
 if __name__ == "__main__":
