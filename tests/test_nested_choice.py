@@ -220,6 +220,7 @@ def test_seeds_joined_by_plus_are_one_member_the_mean_of_their_speeds(
     as_trained, refitted = mean(("iv-a", "iv-a-s1"), fit, "garden-03", inner.x)
     assert scores["a2"][0] == pytest.approx(_rmse(as_trained, inner.y), abs=1e-3)
     assert scores["a2 refitted"][0] == pytest.approx(_rmse(refitted, inner.y), abs=1e-3)
+    assert abs(scores["a2"][0] - scores["a"][0]) > 1e-2  # the second seed counts
     assert scores["a2"][1] == 2 * scores["a"][1]  # the seeds' MACs add up
     assert "mean of a + a2 refitted" in scores  # and it combines like any recipe
     # the held-out member is the mean of the held-out seeds, each refitted on its own
@@ -230,7 +231,10 @@ def test_seeds_joined_by_plus_are_one_member_the_mean_of_their_speeds(
     want = _rmse(speeds[at], windows(f.test[0]).y)
     got = float(out.split(f"held out {f.test[0]}: RMSE ")[1].split()[0])
     assert got == pytest.approx(want, abs=0.006)
-    # two runs of one seed, or of two recipes, are refused
-    for pair in (("iv-a", "iv-a"), ("iv-a", "iv-b")):
+    # two runs of one seed, or of two recipes (seeds 1 and 0), are refused
+    for pair in (("iv-a", "iv-a"), ("iv-a-s1", "iv-b")):
         with pytest.raises(SystemExit, match="are not seeds of one recipe"):
             choice("--folds", "1", "--choose-only", "--recipe", "x", join(*pair), "unused")
+    # held-out runs of other seeds than the inner ones are refused
+    with pytest.raises(SystemExit, match="held-out runs have other seeds than its inner ones"):
+        choice("--folds", "1", "--recipe", "a2", join("iv-a", "iv-a-s1"), str(recipes / "ho-a"))

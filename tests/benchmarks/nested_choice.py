@@ -128,12 +128,14 @@ def _seeds(root: str, k: int) -> tuple[Path, ...]:
     )
 
 
-def _check_seeds(dirs: tuple[Path, ...]) -> None:
-    """Refuse seeds of one member whose recipes differ in more than the seed, or share one."""
+def _check_seeds(dirs: tuple[Path, ...]) -> tuple[int, ...]:
+    """The seeds of one member's runs, sorted; refused where their recipes differ in more
+    than the seed, or two share one."""
     recipes = [dict((read_run_info(d) or {}).get("recipe", {})) for d in dirs]
-    seeds = [r.pop("seed", None) for r in recipes]
+    seeds = [int(r.pop("seed", 0)) for r in recipes]
     if len(set(seeds)) != len(seeds) or any(r != recipes[0] for r in recipes):
         raise SystemExit(f"{' + '.join(map(str, dirs))} are not seeds of one recipe")
+    return tuple(sorted(seeds))
 
 
 def _mean_both(
@@ -227,6 +229,7 @@ def main() -> None:
     by_number = {f.fold: f for f in read_folds(m, args.data)}
     windows = _Windows(args.data)
     macs: dict[str, int] = {}
+    seeds_of: dict[str, tuple[int, ...] | None] = {}  # each recipe's seeds, from its inner runs
     rows = []
     print(f"max MACs {max_macs:,}; within {args.tolerance:.0%} of the lowest, the fewest MACs")
     for k in _folds(args.folds, listed):
@@ -238,10 +241,14 @@ def main() -> None:
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
+            seeds_of.setdefault(n, None)
             for dirs, fit, val, label, own in _inner_runs(
                 m, by_number, k, inner, same if args.share_inner else None
             ):
                 d = dirs[0]
+                if seeds_of[n] not in (None, _check_seeds(dirs)):
+                    raise SystemExit(f"recipe {n}: {d} has other seeds than its other inner runs")
+                seeds_of[n] = _check_seeds(dirs)
                 if n not in macs:
                     macs[n] = sum(count_macs(load_model(s / "checkpoint.pt")[0]) for s in dirs)
                 group = [a for a in val if args.score_on == "all" or env[a] == env[test]]
@@ -281,7 +288,10 @@ def main() -> None:
                 dirs = _seeds(held, k)
                 for d in dirs:
                     _check(d, read_run_info(d) or {}, None, test, f"fold {k}'s held-out run")
-                _check_seeds(dirs)
+                if _check_seeds(dirs) != seeds_of[n]:
+                    raise SystemExit(
+                        f"recipe {n}: its held-out runs have other seeds than its inner ones"
+                    )
                 before, after = _mean_both(dirs, list(f.train), {test: every.x}, windows)
                 got[(n, False)], got[(n, True)] = before[test], after[test]
         p = np.mean([got[mb] for mb in pick.members], axis=0)

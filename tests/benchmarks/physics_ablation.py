@@ -15,9 +15,9 @@ constant-speed segment, as ``todo baseline`` scores them. Then each effect alone
 ("only: X off" renders X *on* and every other effect off), and the mount's roll and
 pitch each off alone. Each ``--run`` (a run
 directory, Nf=3, Nr=1) is scored as trained on the same windows of each rendering: the
-cost of each effect to a learned model, beside the baseline's. Give only runs that never
-trained on the acquisition (its fold's held-out run): the renderings are that
-acquisition's world. Prints a markdown table for docs/results.md. The numbers are
+cost of each effect to a learned model, beside the baseline's. A run that trained on one
+of the acquisitions (the renderings are its world) is refused: give its fold's held-out
+run. Prints a markdown table for docs/results.md. The numbers are
 simulated.
 """
 
@@ -35,7 +35,7 @@ import torch
 from thermal_odometry_cli.dataset.schema import ENVIRONMENTS
 from thermal_odometry_cli.evaluation.baseline import window_speeds
 from thermal_odometry_cli.evaluation.estimators import predict
-from thermal_odometry_cli.model.checkpoint import load_model
+from thermal_odometry_cli.model.checkpoint import load_model, read_run_info
 from thermal_odometry_cli.sim import physics, presets, scene
 from thermal_odometry_cli.sim.presets import PRESETS, AcquisitionSim, SimulateConfig
 
@@ -128,13 +128,17 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     runs = [load_model(d / "checkpoint.pt") for d in args.run]
-    for d, (model, _) in zip(args.run, runs, strict=True):
-        if getattr(model, "nf", NF) != NF:
-            raise SystemExit(f"{d} is not an Nf={NF} run")
+    acqs = args.acquisitions.split(",")
+    for d in args.run:
+        recipe = (read_run_info(d) or {}).get("recipe", {})
+        if (recipe.get("nf"), recipe.get("nr")) != (NF, 1):
+            raise SystemExit(f"{d} is not an Nf={NF}, Nr=1 run")
+        trained = set((read_run_info(d) or {}).get("train_acquisitions", [])) & set(acqs)
+        if trained:
+            raise SystemExit(f"{d} trained on {', '.join(sorted(trained))}: give a held-out run")
     config = SimulateConfig(preset="paper", seed=args.seed)
     ideal = SimulateConfig(preset="paper", seed=args.seed, physics="ideal")
     fov_x, fps = config.sensor.fov_deg[0], config.sensor.fps
-    acqs = args.acquisitions.split(",")
     table: dict[str, list[list[float]]] = {}
     for acq in acqs:
         env, _, idx = acq.partition("-")
