@@ -179,7 +179,6 @@ def _inner_runs(
             assert held not in fit  # nor in what a refitted member is refitted on
             for d in dirs:
                 _check(d, read_run_info(d) or {}, val, f.test[0], f"fold {j}'s --inner-val run")
-            _check_seeds(dirs)
             if j == k:
                 out.append((dirs, fit, val, "" if offset == 1 else f" (offset {offset})", True))
             else:  # fold j's held-out acquisition in place of fold k's
@@ -229,7 +228,7 @@ def main() -> None:
     by_number = {f.fold: f for f in read_folds(m, args.data)}
     windows = _Windows(args.data)
     macs: dict[str, int] = {}
-    seeds_of: dict[str, tuple[int, ...] | None] = {}  # each recipe's seeds, from its inner runs
+    seeds_of: dict[str, tuple[int, ...]] = {}  # each recipe's seeds, from its first inner run
     rows = []
     print(f"max MACs {max_macs:,}; within {args.tolerance:.0%} of the lowest, the fewest MACs")
     for k in _folds(args.folds, listed):
@@ -241,14 +240,13 @@ def main() -> None:
         for n, inner, _ in args.recipe:
             preds[(n, False)], preds[(n, True)] = {}, {}
             seen: dict[str, Path] = {}
-            seeds_of.setdefault(n, None)
             for dirs, fit, val, label, own in _inner_runs(
                 m, by_number, k, inner, same if args.share_inner else None
             ):
                 d = dirs[0]
-                if seeds_of[n] not in (None, _check_seeds(dirs)):
+                seeds = _check_seeds(dirs)
+                if seeds_of.setdefault(n, seeds) != seeds:
                     raise SystemExit(f"recipe {n}: {d} has other seeds than its other inner runs")
-                seeds_of[n] = _check_seeds(dirs)
                 if n not in macs:
                     macs[n] = sum(count_macs(load_model(s / "checkpoint.pt")[0]) for s in dirs)
                 group = [a for a in val if args.score_on == "all" or env[a] == env[test]]

@@ -13,12 +13,11 @@ without its realistic additions), and under the ideal physics. The raw baseline
 (no lens remap, no gain) is scored on the windows of Nf=3 consecutive frames of one
 constant-speed segment, as ``todo baseline`` scores them. Then each effect alone
 ("only: X off" renders X *on* and every other effect off), and the mount's roll and
-pitch each off alone. Each ``--run`` (a run
-directory, Nf=3, Nr=1) is scored as trained on the same windows of each rendering: the
-cost of each effect to a learned model, beside the baseline's. A run that trained on one
-of the acquisitions (the renderings are its world) is refused: give its fold's held-out
-run. Prints a markdown table for docs/results.md. The numbers are
-simulated.
+pitch each off alone. Each ``--run`` (a run directory, Nf=3, Nr=1) is scored as trained
+on the same windows of each rendering: the cost of each effect to a learned model, beside
+the baseline's. A run that trained on one of the acquisitions (the renderings are its
+world) is refused: give its fold's held-out run. Prints a markdown table for
+docs/results.md. The numbers are simulated.
 """
 
 from __future__ import annotations
@@ -130,10 +129,10 @@ def main() -> None:
     runs = [load_model(d / "checkpoint.pt") for d in args.run]
     acqs = args.acquisitions.split(",")
     for d in args.run:
-        recipe = (read_run_info(d) or {}).get("recipe", {})
-        if (recipe.get("nf"), recipe.get("nr")) != (NF, 1):
+        info = read_run_info(d) or {}
+        if (info.get("recipe", {}).get("nf"), info.get("recipe", {}).get("nr")) != (NF, 1):
             raise SystemExit(f"{d} is not an Nf={NF}, Nr=1 run")
-        trained = set((read_run_info(d) or {}).get("train_acquisitions", [])) & set(acqs)
+        trained = set(info.get("train_acquisitions", [])) & set(acqs)
         if trained:
             raise SystemExit(f"{d} trained on {', '.join(sorted(trained))}: give a held-out run")
     config = SimulateConfig(preset="paper", seed=args.seed)
